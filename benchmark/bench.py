@@ -1,0 +1,68 @@
+"""`python -m benchmark bench`: speed figures of the suite, one JSON object.
+
+Each figure is the median of several timed repeats after a warm-up. This machine is shared and
+noisy: compare two versions in one run, never across runs.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import time
+
+import numpy as np
+
+from .env import VectorEnv, WorldConfig
+
+# Extra sections registered by other packages (agents, harness): name -> fn(args) -> dict of figures.
+SECTIONS: dict = {}
+
+
+def bench_env(num_envs: int = 64, num_uavs: int = 4, steps: int = 2000, repeats: int = 5, seed: int = 0) -> dict:
+    """The batched world under uniform random actions, with auto-reset (map generation included).
+
+    `env_agent_steps_per_s` counts env steps x UAV slots (every UAV of every running episode, the usual
+    multi-agent count); `env_active_agent_steps_per_s` counts only UAVs still airborne (transitions).
+    """
+    env = VectorEnv(num_envs, WorldConfig(), seed=seed, num_uavs=num_uavs)
+    env.reset()
+    actions = np.random.default_rng(seed).integers(0, 6, size=(512, num_envs, env.config.max_uavs))
+    for i in range(300):  # warm-up: caches, and episodes out of lock-step
+        env.step(actions[i % 512])
+    rates, active_rates = [], []
+    for _ in range(repeats):
+        active = 0
+        t0 = time.perf_counter()
+        for i in range(steps):
+            _, result, _ = env.step(actions[i % 512])
+            active += int(result.was_active.sum())
+        dt = time.perf_counter() - t0
+        rates.append(steps * num_envs * num_uavs / dt)
+        active_rates.append(active / dt)
+    return {
+        "env_agent_steps_per_s": statistics.median(rates),
+        "env_active_agent_steps_per_s": statistics.median(active_rates),
+        "env_config": {"num_envs": num_envs, "num_uavs": num_uavs, "steps": steps, "repeats": repeats,
+                       "actions": "uniform random 0..5", "auto_reset": True},
+    }
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m benchmark bench", description=__doc__)
+    parser.add_argument("--json", action="store_true", help="print one JSON object (default: also one)")
+    parser.add_argument("--only", nargs="*", default=None, help="sections to run: env " + " ".join(SECTIONS))
+    parser.add_argument("--repeats", type=int, default=5, help="timed repeats per figure (median reported)")
+    parser.add_argument("--quick", action="store_true", help="short runs (smoke test of the benchmark itself)")
+    args = parser.parse_args(argv)
+    sections = {"env": lambda a: bench_env(steps=200 if a.quick else 2000, repeats=a.repeats)}
+    sections.update(SECTIONS)
+    wanted = args.only if args.only else list(sections)
+    unknown = [w for w in wanted if w not in sections]
+    if unknown:
+        parser.error(f"--only: unknown section(s) {unknown}; allowed values: {', '.join(sections)}")
+    out = {"machine": {"python": platform.python_version(), "processor": platform.processor() or platform.machine()}}
+    for name in wanted:
+        out.update(sections[name](args))
+    print(json.dumps(out, indent=None if args.json else 2, sort_keys=True))
+    return 0

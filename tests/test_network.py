@@ -1,0 +1,108 @@
+"""agents.network: the paper's parameter count, shapes for every variant, counts of all variants."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from torch import nn
+
+from agents.network import RTN_EXPLORER_PARAMETERS, QNetwork, count_parameters, parameter_counts
+from agents.processing import ENERGY_SCALE, VARIANTS, branch_shapes, process
+
+
+def closed_form(variant: str, m: int = 32, n: int = 6, s: int = 1, g: int = 3, l: int = 17) -> int:
+    """Count by hand: per branch 2 convs (16 kernels 5x5), dense 256-256-256-6."""
+    conv = (n * 25 * 16 + 16) + (16 * 25 * 16 + 16)
+    feats = sum(16 * (h - 8) * (w - 8) for _, h, w in branch_shapes(variant, m, n, g, l))
+    nb = len(branch_shapes(variant, m, n, g, l))
+    return nb * conv + (feats + s) * 256 + 256 + 2 * (256 * 256 + 256) + 256 * 6 + 6
+
+
+def test_rtn_explorer_parameter_count_is_papers():
+    assert RTN_EXPLORER_PARAMETERS == 1_175_302
+    assert count_parameters(QNetwork("global_local+centering")) == 1_175_302
+
+
+@pytest.mark.parametrize("n,s", [(6, 1), (3, 1), (6, 2), (9, 4)])
+def test_papers_count_formula(n, s):
+    # |theta| = 800 n + 256 s + 1,170,246 for RTN-Explorer (SPEC section 7)
+    net = QNetwork("global_local+centering", channels=n, scalars=s)
+    assert count_parameters(net) == 800 * n + 256 * s + 1_170_246
+
+
+def test_parameter_counts_all_variants():
+    counts = parameter_counts()
+    print("\ntrainable parameters (M = 32):")
+    for v, c in counts.items():
+        print(f"  {v:24s} {c:>12,d}")
+    assert tuple(counts) == VARIANTS
+    for v, c in counts.items():
+        assert c == closed_form(v), v
+    assert counts["global_local+centering"] == 1_175_302
+    assert max(counts, key=counts.get) == "centering"
+    assert min(counts, key=counts.get) == "global_local"
+    assert counts["centering"] > counts["none"] > counts["global_local+centering"] > counts["global_local"]
+
+
+def test_count_parameters_ignores_frozen():
+    net = QNetwork("global_local+centering")
+    for p in net.branches[0].parameters():
+        p.requires_grad_(False)
+    assert count_parameters(net) == 1_175_302 - 8_832
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_forward_shapes_every_variant(variant):
+    gen = torch.Generator().manual_seed(7)
+    b = 5
+    maps = (torch.rand((b, 6, 32, 32), generator=gen) < 0.3).float()
+    maps[:, 0] = 0
+    pos = torch.randint(0, 32, (b, 2), generator=gen)
+    energy = torch.randint(0, ENERGY_SCALE + 1, (b,), generator=gen).float() / ENERGY_SCALE
+    net = QNetwork(variant)
+    assert net.branch_shapes == branch_shapes(variant)
+    views = process(maps, pos, variant)
+    q = net(views, energy.unsqueeze(1))
+    assert q.shape == (b, 6) and q.dtype == torch.float32
+    assert torch.isfinite(q).all()
+    assert torch.equal(net(views, energy), q)  # [B] scalar accepted as [B, 1]
+    q.sum().backward()
+    assert all(p.grad is not None for p in net.parameters())
+
+
+def test_structure_rtn_explorer():
+    net = QNetwork("global_local+centering")
+    assert len(net.branches) == 2 and net.map_features == 2_704 + 1_296
+    convs = [mod for mod in net.modules() if isinstance(mod, nn.Conv2d)]
+    assert len(convs) == 4
+    for conv in convs:
+        assert conv.out_channels == 16 and conv.kernel_size == (5, 5)
+        assert conv.stride == (1, 1) and conv.padding == (0, 0)
+    # separate weights for the global and the local branch
+    assert net.branches[0][0].weight.data_ptr() != net.branches[1][0].weight.data_ptr()
+    linears = [mod for mod in net.modules() if isinstance(mod, nn.Linear)]
+    assert [(lin.in_features, lin.out_features) for lin in linears] == [
+        (4_001, 256), (256, 256), (256, 256), (256, 6)
+    ]
+    x = (torch.zeros(2, 6, 21, 21), torch.zeros(2, 6, 17, 17))
+    assert net.branches[0](x[0]).shape == (2, 2_704)
+    assert net.branches[1](x[1]).shape == (2, 1_296)
+
+
+def test_scalar_reaches_output():
+    with torch.random.fork_rng():  # seeded initialisation, global RNG left as it was
+        torch.manual_seed(0)
+        net = QNetwork("global_local")
+    gen = torch.Generator().manual_seed(3)
+    views = (torch.rand((3, 6, 10, 10), generator=gen), torch.rand((3, 6, 17, 17), generator=gen))
+    assert not torch.allclose(net(views, torch.zeros(3, 1)), net(views, torch.ones(3, 1)))
+
+
+def test_bad_inputs():
+    with pytest.raises(ValueError, match="variant"):
+        QNetwork("rtn")
+    net = QNetwork("global_local+centering")
+    with pytest.raises(ValueError, match="branch"):
+        net((torch.zeros(1, 6, 21, 21),), torch.zeros(1, 1))
+    with pytest.raises(ValueError, match="too small"):
+        QNetwork("global_local", map_size=14, l=9)  # global 4x4 cannot take two 5x5 convolutions
