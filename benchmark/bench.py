@@ -6,6 +6,7 @@ noisy: compare two versions in one run, never across runs.
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import platform
 import statistics
@@ -15,8 +16,17 @@ import numpy as np
 
 from .env import VectorEnv, WorldConfig
 
-# Extra sections registered by other packages (agents, harness): name -> fn(args) -> dict of figures.
-SECTIONS: dict = {}
+# Sections implemented elsewhere, imported only when run: name -> "module:function"; the function
+# takes the parsed arguments (it may read args.quick and args.repeats) and returns a dict of figures.
+SECTIONS: dict[str, str] = {
+    "train": "agents.bench:section",        # train_steps_per_s, collect_agent_transitions_per_s, replay_bytes_per_transition
+    "eval": "benchmark.evaluate:bench_section",  # eval_agent_steps_per_s, baseline episodes per minute
+}
+
+
+def _load(ref: str):
+    module, _, fn = ref.partition(":")
+    return getattr(importlib.import_module(module), fn)
 
 
 def bench_env(num_envs: int = 64, num_uavs: int = 4, steps: int = 2000, repeats: int = 5, seed: int = 0) -> dict:
@@ -56,13 +66,16 @@ def main(argv=None) -> int:
     parser.add_argument("--quick", action="store_true", help="short runs (smoke test of the benchmark itself)")
     args = parser.parse_args(argv)
     sections = {"env": lambda a: bench_env(steps=200 if a.quick else 2000, repeats=a.repeats)}
-    sections.update(SECTIONS)
+    sections.update({name: (lambda a, ref=ref: _load(ref)(a)) for name, ref in SECTIONS.items()})
     wanted = args.only if args.only else list(sections)
     unknown = [w for w in wanted if w not in sections]
     if unknown:
         parser.error(f"--only: unknown section(s) {unknown}; allowed values: {', '.join(sections)}")
     out = {"machine": {"python": platform.python_version(), "processor": platform.processor() or platform.machine()}}
     for name in wanted:
-        out.update(sections[name](args))
+        try:
+            out.update(sections[name](args))
+        except ImportError as err:  # a section whose implementation is not installed / not written yet
+            out.setdefault("skipped", {})[name] = str(err)
     print(json.dumps(out, indent=None if args.json else 2, sort_keys=True))
     return 0
