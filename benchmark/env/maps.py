@@ -223,10 +223,10 @@ def distance_fields(obstacles: np.ndarray, landing_zone: np.ndarray) -> np.ndarr
     """`distance_field` for a batch [k, M, M]: [k, M, M] int32, -1 on obstacles and unreachable cells.
 
     Small batches run scipy's Dijkstra (unit weights, all landing cells as sources) on one
-    block-diagonal graph; batches of 8+ maps up to 64 wide run a bit-packed layered BFS instead.
+    block-diagonal graph; batches of 4+ maps up to 64 wide run a bit-packed layered BFS instead.
     """
     k, m = obstacles.shape[0], obstacles.shape[-1]
-    if k >= 8 and m <= 64:
+    if k >= 4 and m <= 64:
         return _bfs_bitrows(obstacles, landing_zone)
     free = ~obstacles.reshape(k, m * m)
     nb = _grid_neighbours(m)

@@ -61,6 +61,8 @@ class VectorEnv:
         # so refilling many envs at once costs far less than one env at a time.
         self._ahead: EnvState | None = None
         self._stale = np.zeros(self.num_envs, dtype=bool)
+        self.refill_batch = max(1, min(16, self.num_envs // 4))
+        """Regenerate look-ahead episodes once this many have been used (batches of maps are cheaper)."""
 
     def _episode_id(self, envs: np.ndarray) -> np.ndarray:
         return self.first_episode + envs + self._next[envs] * self.stride
@@ -79,13 +81,20 @@ class VectorEnv:
         self._stale[:] = False
         return self.state
 
+    def _refill(self) -> None:
+        stale = np.flatnonzero(self._stale)
+        self._ahead = put_states(self._ahead, stale, self._fresh(stale), in_place=ALL_FIELDS)
+        self._stale[:] = False
+
     def _next_episodes(self, envs: np.ndarray) -> EnvState:
+        """The next episodes of `envs`, taken from the look-ahead; refills it in batches."""
         if self._stale[envs].any():
-            stale = np.flatnonzero(self._stale)
-            self._ahead = put_states(self._ahead, stale, self._fresh(stale), in_place=ALL_FIELDS)
-            self._stale[:] = False
+            self._refill()
+        nxt = self._ahead.take(envs)
         self._stale[envs] = True
-        return self._ahead.take(envs)
+        if self._stale.sum() >= self.refill_batch:
+            self._refill()
+        return nxt
 
     def step(self, actions) -> tuple[EnvState, StepResult, Finished | None]:
         """Step all environments; auto-reset the finished ones (see the module docstring)."""
