@@ -10,9 +10,7 @@ install: $(STAMP)
 
 $(STAMP): requirements.txt pyproject.toml
 	$(PY) -m venv $(VENV)
-	$(VENV)/bin/pip install -q --upgrade pip
 	$(VENV)/bin/pip install -q -r requirements.txt
-	$(VENV)/bin/pip install -q --no-deps -e .
 	touch $(STAMP)
 
 test: $(STAMP)

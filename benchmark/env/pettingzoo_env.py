@@ -9,6 +9,12 @@ Parallel semantics: `step` returns observations, rewards, terminations, truncati
 agents alive at the start of the step; an agent whose UAV landed or crashed in it is terminated and
 leaves `agents`. The episode ends when `agents` is empty (every UAV landed or crashed); nothing is
 ever truncated (an episode lasts at most max(b0) steps).
+
+infos[agent] after a step: position (x, y), energy (steps left), active, returned, crashed, t (steps
+of the episode), proposed_action, applied_action, replaced, newly_explored, reward_terms (the four
+terms of Eq. 14 as floats; their sum is the reward). On the step that ends the episode every agent's
+info also has episode_metrics: `episode_metrics` of the final state as Python ints/floats, None where
+a metric is undefined (energy_left_at_landing when no UAV returned; NaN in `metrics`).
 """
 from __future__ import annotations
 
@@ -19,7 +25,7 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from .config import PENALTIES, WorldConfig, check_choice, check_difficulty, world_preset
+from .config import PENALTIES, WORLD_PRESETS, WorldConfig, check_choice, check_difficulty, world_preset
 from .core import reset as core_reset
 from .core import step as core_step
 from .maps import Episodes, Scenario, sample_episodes
@@ -34,6 +40,13 @@ TERM_NAMES = ("explore", "safety", "landing_failure", "energy")
 
 def _is_int(value) -> bool:
     return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+
+
+def _plain(value):
+    """A numpy scalar metric as a Python int/float; None for NaN (undefined, e.g. no UAV returned), so that
+    infos compare equal with == (PettingZoo's seed test)."""
+    value = value.item()
+    return None if isinstance(value, float) and np.isnan(value) else value
 
 
 def _space_seed(seed: int, index: int) -> int:
@@ -60,8 +73,7 @@ class UAVExplorationEnv(ParallelEnv):
     def __init__(self, num_uavs: int | None = None, seed: int = 0, difficulty=(1, 1), penalty: str | None = None,
                  scenario: Scenario | None = None, world: str = "paper", config: WorldConfig | None = None,
                  render_mode: str | None = None):
-        check_choice("world", world, ("paper", "tight") if False else tuple(__import__(
-            "benchmark.env.config", fromlist=["WORLD_PRESETS"]).WORLD_PRESETS) if False else _preset_names())
+        check_choice("world", world, tuple(WORLD_PRESETS))
         if penalty is not None:
             check_choice("penalty", penalty, PENALTIES)
         if config is None:
@@ -226,11 +238,11 @@ class UAVExplorationEnv(ParallelEnv):
             info = self._status(i)
             info.update(proposed_action=int(result.proposed[0, i]), applied_action=int(result.applied[0, i]),
                         replaced=bool(result.replaced[0, i]), newly_explored=int(result.newly_explored[0, i]),
-                        reward_terms={name: float(result.terms[name][0, i]) for name in TERM_NAMES})
+                        reward_terms={name: float(result.terms[name][0, i]) + 0.0 for name in TERM_NAMES})
             infos[agent] = info
         self.agents = [agent for agent in live if not terminations[agent]]
         if result.done[0]:
-            metrics = {name: value[0].item() for name, value in episode_metrics(self._state).items()}
+            metrics = {name: _plain(value[0]) for name, value in episode_metrics(self._state).items()}
             for agent in live:
                 infos[agent]["episode_metrics"] = dict(metrics)
         return observations, rewards, terminations, truncations, infos
@@ -271,8 +283,3 @@ class UAVExplorationEnv(ParallelEnv):
 
     def close(self) -> None:
         pass
-
-
-def _preset_names() -> tuple[str, ...]:
-    from .config import WORLD_PRESETS
-    return tuple(WORLD_PRESETS)
