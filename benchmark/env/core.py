@@ -17,7 +17,7 @@ from .state import ACTION_DELTAS, Action, EnvState
 _LAND = int(Action.LAND)
 
 
-@dataclass(frozen=True)
+@dataclass
 class StepResult:
     """What one step did, per environment and UAV slot. Rewards are 0 for inactive UAVs."""
 

@@ -11,22 +11,27 @@ from .state import ACTION_DELTAS, Action, EnvState
 
 def validate_actions(actions, num_envs: int, max_uavs: int) -> np.ndarray:
     """actions: [E, U] ints in 0..5 (entries of inactive slots are ignored but must be valid too)."""
-    arr = np.asarray(actions)
+    arr = actions if isinstance(actions, np.ndarray) else np.asarray(actions)
     if arr.shape != (num_envs, max_uavs):
         raise ValueError(f"actions must have shape (envs, uavs)=({num_envs}, {max_uavs}); got {arr.shape}")
-    if arr.dtype.kind not in "iu":
-        if arr.dtype.kind == "b" or not np.array_equal(arr, np.round(arr)):
+    if arr.dtype != np.int64:
+        if arr.dtype.kind not in "iu" and (arr.dtype.kind == "b" or not np.array_equal(arr, np.round(arr))):
             raise ValueError(f"actions must be integers in 0..5 (Action); got dtype {arr.dtype}")
         arr = arr.astype(np.int64)
-    if arr.size and (arr.min() < 0 or arr.max() > 5):
+    if (arr.view(np.uint64) > 5).any():  # negatives wrap to huge unsigned values
         raise ValueError(f"actions must be in 0..5 (Action: {', '.join(a.name for a in Action)}); "
                          f"got values in [{arr.min()}, {arr.max()}]")
-    return arr.astype(np.int64, copy=False)
+    return arr
 
 
 @lru_cache(maxsize=8)
 def _lower_triangle(u: int) -> np.ndarray:
     return np.tril(np.ones((u, u), dtype=bool), k=-1)  # [i, j] True where j < i
+
+
+@lru_cache(maxsize=8)
+def _no_claim(u: int) -> np.ndarray:
+    return -1 - np.arange(u)  # distinct negative "cells" for UAVs that do not move
 
 
 _HOVER, _LAND = int(Action.HOVER), int(Action.LAND)
@@ -77,7 +82,7 @@ def safety_controller(state: EnvState, actions: np.ndarray) -> tuple[np.ndarray,
     occupied = (target[:, :, None] == others[:, None, :]).any(axis=2)   # moves never target their own cell
     valid_move = is_move & active & ~blocked & ~occupied
     # Same-target conflict: among valid moves into one cell, only the lowest index moves.
-    claim = np.where(valid_move, target, -1 - np.arange(u))
+    claim = np.where(valid_move, target, _no_claim(u))
     conflict = ((claim[:, :, None] == claim[:, None, :]) & _lower_triangle(u)).any(axis=2)
     bad_land = (actions == _LAND) & ~state.landing.ravel()[here + env_offsets(e, m * m)]
     replaced = active & ((is_move & (~valid_move | conflict)) | bad_land)
