@@ -156,6 +156,7 @@ def test_reset_seed_and_stream():
     env.reset()                                                          # next episode of stream 11
     nxt = sample_scenario(11, 1, cfg, (1, 2), 2)
     assert np.array_equal(env.scenario.obstacles, nxt.obstacles) and env.scenario.starts == nxt.starts
+    assert (env.base_seed, env.episode_index) == (11, 1)
     other, _ = env.reset(seed=12)
     assert not np.array_equal(first["uav_0"]["map"], other["uav_0"]["map"])
     fresh = parallel_env(num_uavs=2, seed=3, difficulty=(1, 2))

@@ -164,8 +164,8 @@ class UAVExplorationEnv(ParallelEnv):
         return self._state
 
     @property
-    def seed(self) -> int:
-        """Base seed of the episode stream."""
+    def base_seed(self) -> int:
+        """Base seed of the episode stream (the constructor's, or the last reset(seed=s))."""
         return self._seed
 
     @property

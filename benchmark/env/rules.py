@@ -144,7 +144,7 @@ def reward_terms(cfg: RewardConfig, newly: np.ndarray, replaced: np.ndarray, act
     """Eq. 14 term by term, each [E, U] float64; their sum is the reward. `failure` is gamma (0 if none)."""
     return {
         "explore": cfg.alpha * newly * active,
-        "safety": cfg.safety_penalty * replaced,
+        "safety": np.where(replaced, cfg.safety_penalty, 0.0),   # where, not a product: no -0.0
         "landing_failure": failure,
-        "energy": cfg.energy_penalty * active,
+        "energy": np.where(active, cfg.energy_penalty, 0.0),
     }
