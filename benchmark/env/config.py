@@ -6,6 +6,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
+import numpy as np
+
 PENALTIES = ("shortest_path", "euclidean", "manhattan", "constant")
 DIFFICULTY_LEVELS = (1, 2)
 
@@ -18,6 +20,8 @@ def check_choice(name: str, value, allowed) -> None:
 
 def check_difficulty(difficulty) -> tuple[int, int]:
     """Validate a difficulty vector [d_m, d_t] with both entries in {1, 2}; returns it as a tuple."""
+    if isinstance(difficulty, (str, bytes)) or any(isinstance(v, (str, bool, np.bool_)) for v in difficulty):
+        raise ValueError(f"difficulty={difficulty!r} must be a pair [d_m, d_t] with entries in {{1, 2}}")
     try:
         d = tuple(int(v) for v in difficulty)
     except (TypeError, ValueError):

@@ -108,7 +108,7 @@ def step(state: EnvState, actions, config: WorldConfig) -> tuple[EnvState, StepR
         penalty_paid=state.penalty_paid + failure,
         episode_return=state.episode_return + reward,
     )
-    result = StepResult(reward=reward, terms=terms, proposed=actions, applied=applied, replaced=replaced,
+    result = StepResult(reward=reward, terms=terms, proposed=actions.copy(), applied=applied, replaced=replaced,
                         was_active=active, landed=landed, crashed=crashed, newly_explored=newly,
                         done=~still.any(axis=1))
     return new_state, result

@@ -197,7 +197,7 @@ def _bfs_bitrows(obstacles: np.ndarray, landing: np.ndarray) -> np.ndarray:
     front = _pack_rows(landing & ~obstacles)
     todo = free & ~front
     nbits = int(m * m).bit_length()
-    planes = np.zeros((nbits, k, m), dtype=np.uint64)
+    planes = np.zeros((nbits, k, m), dtype="<u8")
     one = np.uint64(1)
     d = 0
     while True:
@@ -213,9 +213,9 @@ def _bfs_bitrows(obstacles: np.ndarray, landing: np.ndarray) -> np.ndarray:
             if (d >> b) & 1:
                 planes[b] |= nxt
         front = nxt
-    bits = np.unpackbits(planes.view(np.uint8).reshape(nbits, k, m, 8), axis=-1, bitorder="little")[..., :m]
+    bits = np.unpackbits(planes.astype("<u8", copy=False).view(np.uint8).reshape(nbits, k, m, 8), axis=-1, bitorder="little")[..., :m]
     dist = np.tensordot(1 << np.arange(nbits), bits, axes=(0, 0)).astype(np.int32)
-    reached = np.unpackbits((free & ~todo).view(np.uint8).reshape(k, m, 8), axis=-1, bitorder="little")[..., :m].astype(bool)
+    reached = np.unpackbits((free & ~todo).astype("<u8", copy=False).view(np.uint8).reshape(k, m, 8), axis=-1, bitorder="little")[..., :m].astype(bool)
     dist[~reached] = -1
     return dist
 

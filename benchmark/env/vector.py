@@ -102,8 +102,9 @@ class VectorEnv:
             raise RuntimeError("call reset() before step()")
         state, result = step(self.state, actions, self.config)
         finished = None
-        if result.done.any():
-            envs = np.flatnonzero(result.done)
+        ended = result.done & result.was_active.any(axis=1)   # finished in this very step
+        if ended.any():
+            envs = np.flatnonzero(ended)
             final = state.take(envs)
             finished = Finished(envs=envs, episode_ids=final.episode_id.copy(),
                                 metrics=episode_metrics(final), state=final)

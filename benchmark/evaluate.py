@@ -1,0 +1,378 @@
+"""`python -m benchmark evaluate`: run a policy on seeded episodes and tabulate the SPEC §6 metrics.
+
+Episode i of stream `seed` is the same map, starts and energies for every policy (and, for a fixed
+index, for every UAV count: `sample_episodes` with a fixed `num_uavs`). Episodes run in batches
+through the vectorised core with no auto-reset: reset a batch, `policy.begin(state, all envs)`, then
+observe -> act -> step until every episode of the batch is done.
+
+This module takes a Policy object and never imports agents/ or baselines/ (except `bench_section`,
+wiring code that times them); `benchmark.registry` builds policies from names.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .env import (PENALTIES, WORLD_PRESETS, Episodes, WorldConfig, episode_metrics, observe, reset,
+                  sample_episodes, step, world_preset)
+from .env.config import check_difficulty
+from .policy import Policy
+from .stats import bootstrap_mean_ci, wilson_ci
+
+METRIC_COLUMNS = ("exploration_rate", "coverage_all", "returned", "launched", "crashed", "steps",
+                  "safety_interventions", "energy_left_at_landing", "penalty_paid")
+COLUMNS = ("policy", "variant", "penalty", "difficulty", "world", "uavs", "seed", "episode",
+           *METRIC_COLUMNS, "checkpoint_sha256")
+"""Columns of the per-episode table, in order."""
+GROUP_COLUMNS = ("policy", "variant", "world", "penalty", "difficulty", "uavs")
+"""A summary row per distinct value of these columns (one table cell)."""
+DEVICES = ("auto", "cpu", "cuda")
+
+
+class _NullBar:
+    def update(self, n=1):
+        pass
+
+    def close(self):
+        pass
+
+
+def _progress_bar(total: int, desc: str, enabled: bool):
+    """A tqdm bar on stderr when enabled and stderr is a terminal, else a no-op."""
+    if not enabled or not sys.stderr.isatty():
+        return _NullBar()
+    from tqdm import tqdm
+    return tqdm(total=total, desc=desc, unit="ep", leave=False)
+
+
+def run_episodes(policy: Policy, episodes, config: WorldConfig, recorder=None, bar=None):
+    """Play every episode of `episodes` (an `Episodes` batch or a list of `Scenario`s) to its end.
+
+    Returns (final EnvState [E], metrics: name -> [E] array of `episode_metrics`). `recorder`, if given,
+    gets begin(state, envs), step(prev, new, result, envs running during the step) and
+    end(final, envs, metrics). `bar` (tqdm-like) is advanced by the episodes finishing.
+    """
+    state = reset(episodes, config)
+    envs = np.arange(state.num_envs)
+    policy.begin(state, envs)
+    if recorder is not None:
+        recorder.begin(state, envs)
+    done = state.done
+    while not done.all():
+        actions = policy.act(state, observe(state, config))
+        running = np.flatnonzero(~done)
+        new_state, result = step(state, actions, config)
+        if recorder is not None:
+            recorder.step(state, new_state, result, running)
+        if bar is not None:
+            bar.update(int(result.done[running].sum()))
+        state, done = new_state, result.done
+    metrics = episode_metrics(state)
+    if recorder is not None:
+        recorder.end(state, envs, metrics)
+    return state, metrics
+
+
+def _world_config(world, penalty: str) -> tuple[str, WorldConfig]:
+    if isinstance(world, WorldConfig):
+        return "custom", world.with_penalty(penalty)
+    return str(world), world_preset(world, penalty)
+
+
+def _check_uavs(uavs, max_uavs: int) -> tuple[int, ...]:
+    try:
+        counts = tuple(int(n) for n in uavs)
+    except (TypeError, ValueError):
+        raise ValueError(f"uavs={uavs!r} must be a sequence of UAV counts in 1..{max_uavs}") from None
+    if not counts or any(not 1 <= n <= max_uavs for n in counts):
+        raise ValueError(f"uavs={uavs!r}: every UAV count must be in 1..{max_uavs}")
+    return counts
+
+
+def evaluate(policy: Policy, *, uavs=(2, 3, 4, 5, 6), episodes: int = 100, seed: int = 0, difficulty=(1, 1),
+             world="paper", penalty: str = "shortest_path", batch_size: int = 256, recorder=None,
+             progress: bool = True) -> pd.DataFrame:
+    """Per-episode results (COLUMNS) of `policy` on episodes 0..episodes-1 of stream `seed`, per UAV count.
+
+    world: a preset name (WORLD_PRESETS) or a WorldConfig. recorder: None, an object with the
+    begin/step/end hooks (used for every UAV count; the caller closes it), or a factory
+    `recorder(uavs, metadata) -> object` called per UAV count (its object is closed here).
+    """
+    world_name, config = _world_config(world, penalty)
+    counts = _check_uavs(uavs, config.max_uavs)
+    d = check_difficulty(difficulty)
+    if int(episodes) <= 0:
+        raise ValueError(f"episodes={episodes} must be > 0")
+    if int(batch_size) <= 0:
+        raise ValueError(f"batch_size={batch_size} must be > 0")
+    info = policy.describe()
+    name = str(info.get("name", getattr(policy, "name", "")))
+    meta = {"policy": name, "variant": str(info.get("variant", "") or ""), "penalty": penalty,
+            "difficulty": f"{d[0]},{d[1]}", "world": world_name, "seed": int(seed),
+            "checkpoint_sha256": str(info.get("checkpoint_sha256", "") or "")}
+    frames = []
+    bar = _progress_bar(len(counts) * int(episodes), f"evaluate {name}", progress)
+    try:
+        for n in counts:
+            rec, own = recorder, False
+            if recorder is not None and not hasattr(recorder, "begin"):
+                rec = recorder(n, {**meta, "uavs": n, "episodes": int(episodes), "policy_describe": info})
+                own = True
+            try:
+                for lo in range(0, int(episodes), int(batch_size)):
+                    ids = np.arange(lo, min(lo + int(batch_size), int(episodes)))
+                    _, metrics = run_episodes(policy, sample_episodes(seed, ids, config, d, num_uavs=n), config,
+                                              recorder=rec, bar=bar)
+                    frame = pd.DataFrame({"episode": ids, **{k: metrics[k] for k in METRIC_COLUMNS}})
+                    frame["uavs"] = n
+                    frames.append(frame)
+            finally:
+                if own:
+                    rec.close()
+    finally:
+        bar.close()
+    df = pd.concat(frames, ignore_index=True)
+    for key, value in meta.items():
+        df[key] = value
+    return df[list(COLUMNS)]
+
+
+def summarize(df: pd.DataFrame, confidence: float = 0.95, n_resamples: int = 9999, seed: int = 0) -> pd.DataFrame:
+    """One row per table cell (GROUP_COLUMNS present in df): episodes N, mean exploration rate with a
+    bootstrap interval, pooled return rate (sum returned / sum launched) with a Wilson interval."""
+    keys = [c for c in GROUP_COLUMNS if c in df.columns]
+    rows = []
+    for group, part in df.groupby(keys, sort=True):
+        group = group if isinstance(group, tuple) else (group,)
+        mean, lo, hi = bootstrap_mean_ci(part["exploration_rate"].to_numpy(), confidence, n_resamples, seed)
+        returned, launched = int(part["returned"].sum()), int(part["launched"].sum())
+        rate, rlo, rhi = wilson_ci(returned, launched, confidence)
+        rows.append({**dict(zip(keys, group)), "episodes": len(part),
+                     "exploration": mean, "exploration_lo": lo, "exploration_hi": hi,
+                     "return_rate": rate, "return_lo": rlo, "return_hi": rhi,
+                     "returned": returned, "launched": launched, "crashed": int(part["crashed"].sum()),
+                     "steps": float(part["steps"].mean())})
+    return pd.DataFrame(rows)
+
+
+def format_summary(summary: pd.DataFrame) -> str:
+    """The summary as a text table with percentages and intervals."""
+    out = summary[[c for c in GROUP_COLUMNS if c in summary.columns and c != "variant"] + ["episodes"]].copy()
+    out["exploration %"] = [f"{100 * m:.2f} [{100 * lo:.2f}, {100 * hi:.2f}]"
+                            for m, lo, hi in summary[["exploration", "exploration_lo", "exploration_hi"]].to_numpy()]
+    out["return %"] = [f"{100 * m:.2f} [{100 * lo:.2f}, {100 * hi:.2f}]"
+                       for m, lo, hi in summary[["return_rate", "return_lo", "return_hi"]].to_numpy()]
+    out["crashed"] = summary["crashed"]
+    return out.to_string(index=False)
+
+
+# ------------------------------------------------------------------------------------------------
+# CLI
+
+
+def _parser() -> argparse.ArgumentParser:
+    from .registry import POLICY_NAMES
+    p = argparse.ArgumentParser(prog="python -m benchmark evaluate", description=__doc__.splitlines()[0])
+    p.add_argument("--policy", required=True, help=f"policy name: {', '.join(POLICY_NAMES)}")
+    p.add_argument("--checkpoint", default=None, help="checkpoint file (rtn, half_energy_return)")
+    p.add_argument("--inner", default="rtn", help="inner policy of half_energy_return (default rtn)")
+    p.add_argument("--uavs", type=int, nargs="+", default=[2, 3, 4, 5, 6], help="UAV counts (1..6)")
+    p.add_argument("--episodes", type=int, default=100, help="episodes per UAV count (> 0)")
+    p.add_argument("--seed", type=int, default=0, help="episode stream seed (>= 0)")
+    p.add_argument("--difficulty", type=int, nargs=2, default=[1, 1], metavar=("D_M", "D_T"),
+                   help="difficulty vector, entries in {1, 2}")
+    p.add_argument("--penalty", default="shortest_path", help=f"landing-failure penalty: {', '.join(PENALTIES)}")
+    p.add_argument("--world", default="paper", help=f"world preset: {', '.join(WORLD_PRESETS)}")
+    p.add_argument("--device", default="auto", help=f"torch device for learned policies: {', '.join(DEVICES)}")
+    p.add_argument("--batch-size", type=int, default=256, help="episodes run together (> 0)")
+    p.add_argument("--out", default=None, help="per-episode CSV path (a <stem>_summary.csv is written beside it)")
+    p.add_argument("--record", default=None, metavar="DIR", help="write MCAP recordings <policy>_uavs<n>.mcap here")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def _check_choice(parser, flag: str, value, allowed) -> None:
+    if value not in allowed:
+        parser.error(f"{flag}={value!r} is not valid; allowed values: {', '.join(map(str, allowed))}")
+
+
+def _writable_dir(parser, flag: str, path: Path) -> None:
+    """Create `path` (a directory) and its parents; exit with an error naming `flag` if that fails."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        parser.error(f"{flag}: cannot create directory {str(path)!r}: {err.strerror or err}")
+    if not os.access(path, os.W_OK | os.X_OK):
+        parser.error(f"{flag}: directory {str(path)!r} is not writable")
+
+
+def main_evaluate(argv=None) -> int:
+    from .registry import POLICY_NAMES, make_policy
+    parser = _parser()
+    args = parser.parse_args(argv)
+    # Validate everything before any work.
+    _check_choice(parser, "--policy", args.policy, POLICY_NAMES)
+    _check_choice(parser, "--inner", args.inner, [n for n in POLICY_NAMES if n != "half_energy_return"])
+    _check_choice(parser, "--penalty", args.penalty, PENALTIES)
+    _check_choice(parser, "--world", args.world, tuple(WORLD_PRESETS))
+    _check_choice(parser, "--device", args.device, DEVICES)
+    config = world_preset(args.world, args.penalty)
+    if args.episodes <= 0:
+        parser.error(f"--episodes={args.episodes} must be > 0")
+    if args.batch_size <= 0:
+        parser.error(f"--batch-size={args.batch_size} must be > 0")
+    if args.seed < 0:
+        parser.error(f"--seed={args.seed} must be >= 0")
+    bad = [n for n in args.uavs if not 1 <= n <= config.max_uavs]
+    if bad:
+        parser.error(f"--uavs: {bad} not allowed; every UAV count must be in 1..{config.max_uavs}")
+    try:
+        difficulty = check_difficulty(args.difficulty)
+    except ValueError as err:
+        parser.error(f"--difficulty: {err}")
+    out = summary_out = None
+    if args.out is not None:
+        out = Path(args.out)
+        if out.is_dir():
+            parser.error(f"--out={args.out!r} is a directory; give a CSV file path")
+        _writable_dir(parser, "--out", out.parent if str(out.parent) else Path("."))
+        summary_out = out.with_name(f"{out.stem}_summary.csv")
+    recorder = None
+    if args.record is not None:
+        try:
+            from .recording import Recorder
+        except ImportError as err:
+            parser.error(f"--record needs benchmark.recording (MCAP recorder), which cannot be imported: {err}")
+        record_dir = Path(args.record)
+        _writable_dir(parser, "--record", record_dir)
+
+        def recorder(n, metadata, _name=args.policy):
+            return Recorder(record_dir / f"{_name}_uavs{n}.mcap", metadata)
+    try:
+        policy = make_policy(args.policy, checkpoint=args.checkpoint, device=args.device, world_config=config,
+                             seed=args.seed, inner=args.inner)
+    except (ValueError, FileNotFoundError, ImportError, OSError) as err:
+        parser.error(f"--policy {args.policy}: {err}")
+
+    df = evaluate(policy, uavs=args.uavs, episodes=args.episodes, seed=args.seed, difficulty=difficulty,
+                  world=args.world, penalty=args.penalty, batch_size=args.batch_size, recorder=recorder,
+                  progress=not args.no_progress)
+    summary = summarize(df)
+    if out is not None:
+        df.to_csv(out, index=False)
+        summary.to_csv(summary_out, index=False)
+    print(format_summary(summary))
+    if out is not None:
+        print(f"wrote {out} and {summary_out}")
+    return 0
+
+
+main = main_evaluate
+
+
+# ------------------------------------------------------------------------------------------------
+# `python -m benchmark bench` section
+
+
+def _episodes_per_min(policy, config: WorldConfig, episodes: int, uavs: int, repeats: int) -> float:
+    """Median over `repeats` of episodes per minute: generate + run `episodes` batched episodes."""
+    rates = []
+    for r in range(repeats):
+        t0 = time.perf_counter()
+        run_episodes(policy, sample_episodes(r, np.arange(episodes), config, num_uavs=uavs), config)
+        rates.append(episodes * 60.0 / (time.perf_counter() - t0))
+    return statistics.median(rates)
+
+
+def _agent_steps_per_s(num_envs: int, uavs: int, iters: int, repeats: int) -> tuple[float, str]:
+    """Greedy Q-network inference over every active UAV of `num_envs` envs: agent-steps per second."""
+    import torch
+    config = WorldConfig()
+    state = reset(sample_episodes(0, np.arange(num_envs), config, num_uavs=uavs), config)
+    try:
+        from agents.policy import RTNPolicy  # the real policy, when it exists
+        policy = RTNPolicy(device="cpu") if _accepts_device_only(RTNPolicy) else None
+    except ImportError:
+        policy = None
+    if policy is not None:
+        obs = observe(state, config)
+        policy.begin(state, np.arange(num_envs))
+
+        def once():
+            policy.act(state, obs)
+        what = "agents.policy.RTNPolicy.act"
+    else:
+        from agents.network import QNetwork
+        from agents.processing import process
+        net = QNetwork("global_local+centering").eval()
+        obs = observe(state, config)
+        env, slot = np.nonzero(obs.active)
+        maps = torch.from_numpy(obs.maps[env])
+        pos = torch.from_numpy(obs.position[env, slot])
+        scalar = torch.from_numpy(obs.energy[env, slot])
+
+        def once():
+            with torch.inference_mode():
+                net(process(maps, pos, "global_local+centering"), scalar).argmax(dim=1)
+        what = "agents.processing.process + QNetwork('global_local+centering') + argmax"
+    agents_per_call = int(state.active.sum())
+    once()
+    rates = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(iters):
+            once()
+        rates.append(iters * agents_per_call / (time.perf_counter() - t0))
+    return statistics.median(rates), what
+
+
+def _accepts_device_only(cls) -> bool:
+    """Whether cls(device=...) builds an (untrained) policy without a checkpoint."""
+    import inspect
+    try:
+        sig = inspect.signature(cls)
+    except (TypeError, ValueError):
+        return False
+    required = [p for p in sig.parameters.values()
+                if p.default is inspect.Parameter.empty and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+    return "device" in sig.parameters and not required
+
+
+def bench_section(args) -> dict:
+    """Speed figures of evaluation: baseline episodes per minute (4 UAVs, batched) and greedy
+    Q-network agent-steps per second (64 envs x 4 UAVs in one batch)."""
+    from baselines.frontier import FrontierPolicy
+    from baselines.random_policy import RandomPolicy
+    quick = bool(getattr(args, "quick", False))
+    repeats = 1 if quick else max(1, int(getattr(args, "repeats", 5)))
+    episodes, uavs, num_envs = (16 if quick else 64), 4, 64
+    config = world_preset("paper")
+    out = {
+        "frontier_episodes_per_min": _episodes_per_min(FrontierPolicy(world_config=config), config, episodes, uavs,
+                                                       repeats),
+        "random_episodes_per_min": _episodes_per_min(RandomPolicy(0), config, episodes, uavs, repeats),
+    }
+    try:
+        rate, what = _agent_steps_per_s(num_envs, uavs, 2 if quick else 10, repeats)
+        out["eval_agent_steps_per_s"] = rate
+    except ImportError as err:
+        what = f"skipped: {err}"
+    out["eval_config"] = {"baseline_episodes": episodes, "uavs": uavs, "world": "paper", "repeats": repeats,
+                          "agent_batch": f"{num_envs} envs x {uavs} UAVs", "agent_timed": what,
+                          "torch_threads": _torch_threads()}
+    return out
+
+
+def _torch_threads():
+    try:
+        import torch
+        return torch.get_num_threads()
+    except ImportError:
+        return None

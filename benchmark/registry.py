@@ -1,0 +1,42 @@
+"""The one place that maps policy names to implementations (imported lazily, inside functions)."""
+from __future__ import annotations
+
+from .env import WorldConfig
+from .policy import Policy
+
+POLICY_NAMES = ("rtn", "half_energy_return", "frontier", "random")
+"""Names accepted by `make_policy` and `python -m benchmark evaluate --policy`."""
+
+
+def make_policy(name: str, *, checkpoint=None, device: str = "auto", world_config: WorldConfig | None = None,
+                seed: int = 0, inner: str = "rtn") -> Policy:
+    """Build the policy `name` (one of POLICY_NAMES).
+
+    checkpoint: required by `rtn` and by `half_energy_return` with the `rtn` inner policy.
+    device: torch device of learned policies (auto, cpu, cuda). world_config: the world the policy
+    will act in (baselines check it). seed: RNG seed of stochastic policies. inner: the policy that
+    `half_energy_return` runs until half energy (default `rtn`, the paper's Fig. 3 baseline).
+    """
+    if name not in POLICY_NAMES:
+        raise ValueError(f"policy={name!r} is not valid; allowed values: {', '.join(POLICY_NAMES)}")
+    if name == "random":
+        from baselines.random_policy import RandomPolicy
+        return RandomPolicy(seed)
+    if name == "frontier":
+        from baselines.frontier import FrontierPolicy
+        return FrontierPolicy(world_config=world_config)
+    if name == "rtn":
+        if checkpoint is None:
+            raise ValueError("policy 'rtn' needs --checkpoint PATH (a trained RTN-Explorer checkpoint)")
+        try:
+            from agents.policy import RTNPolicy
+        except ImportError as err:
+            raise ImportError(f"policy 'rtn' needs agents.policy.RTNPolicy, which cannot be imported: {err}") from err
+        return RTNPolicy.from_checkpoint(checkpoint, device=device)
+    # half_energy_return
+    if inner == "half_energy_return" or inner not in POLICY_NAMES:
+        allowed = [n for n in POLICY_NAMES if n != "half_energy_return"]
+        raise ValueError(f"inner={inner!r} is not valid; allowed values: {', '.join(allowed)}")
+    from baselines.half_energy import HalfEnergyReturn
+    return HalfEnergyReturn(inner=make_policy(inner, checkpoint=checkpoint, device=device,
+                                              world_config=world_config, seed=seed))
