@@ -88,7 +88,7 @@ def test_batched_generation_equals_one_by_one():
 
 
 # sha256 (first 16 hex digits) of packbits(obstacles) + packbits(landing) for seeds 0, 1, 2 at M = 32.
-PINNED = {(1, 1): "79cfecf1e9c22347", (2, 2): "2bdbe1b55182e792"}
+PINNED = {(1, 1): "7789ddd0b4c39fad", (1, 2): "cead7dc78bab3c2e", (2, 1): "ad6277a900b4ea4c", (2, 2): "da5b7e372f86ce98"}
 
 
 @pytest.mark.parametrize("difficulty", sorted(PINNED))

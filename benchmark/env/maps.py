@@ -145,18 +145,18 @@ def generate_maps(seeds, difficulty=(1, 1), size: int = 32,
         raise ValueError(f"size={size} is too small for the generator; it needs size >= {cfg.min_map_size}")
     n_a, n_r = cfg.lattice ** 2, cfg.rects_per_obstacle
     reach, side = cfg.shift_scale * d_t, cfg.max_side[d_m - 1]
-    rngs = [np.random.default_rng(np.random.SeedSequence(int(s))) for s in seeds]
-    k = len(rngs)
-    shifts = np.empty((k, n_a, 2), dtype=np.int64)
-    sides = np.empty((k, n_a, n_r, 2), dtype=np.int64)            # (w, h) of each rectangle
-    frac = np.empty((k, n_a, n_r, 2))
-    for i, rng in enumerate(rngs):
-        shifts[i] = rng.integers(-reach, reach + 1, size=(n_a, 2))
-        sides[i] = rng.integers(1, side + 1, size=(n_a, n_r, 2))
-        frac[i] = rng.random(size=(n_a, n_r, 2))
+    # One uniform draw per map holds all its randomness: anchor shifts, rectangle sides, rectangle
+    # offsets (the anchor lies inside every rectangle), and the landing-zone pick.
+    n_shift, n_rect = n_a * 2, n_a * n_r * 2
+    u = np.stack([np.random.default_rng(np.random.SeedSequence(int(s))).random(n_shift + 2 * n_rect + 1)
+                  for s in seeds]) if len(seeds) else np.zeros((0, n_shift + 2 * n_rect + 1))
+    k = u.shape[0]
+    shifts = np.floor(u[:, :n_shift] * (2 * reach + 1)).astype(np.int64).reshape(k, n_a, 2) - reach
+    sides = 1 + np.floor(u[:, n_shift:n_shift + n_rect] * side).astype(np.int64).reshape(k, n_a, n_r, 2)  # (w, h)
+    offsets = np.floor(u[:, n_shift + n_rect:n_shift + 2 * n_rect].reshape(k, n_a, n_r, 2) * sides).astype(np.int64)
     base = np.array([(i + 1) * size // (cfg.lattice + 1) for i in range(cfg.lattice)])
     anchors = np.stack(np.meshgrid(base, base, indexing="xy"), axis=-1).reshape(-1, 2) + shifts  # [k, 9, 2]
-    lo = (anchors[:, :, None, :] - np.floor(frac * sides).astype(np.int64)).reshape(k, -1, 2)  # anchor inside
+    lo = (anchors[:, :, None, :] - offsets).reshape(k, -1, 2)
     hi = lo + sides.reshape(k, -1, 2)
     cells = np.arange(size)
     in_x = ((cells >= lo[..., 0:1]) & (cells < hi[..., 0:1])).astype(np.float32)   # [k, R, M]
@@ -164,14 +164,16 @@ def generate_maps(seeds, difficulty=(1, 1), size: int = 32,
     obstacles = np.matmul(in_y.transpose(0, 2, 1), in_x) > 0                        # [k, M(y), M(x)]
 
     lw, lh = cfg.landing_zone
-    csum = np.pad(obstacles.astype(np.int32).cumsum(1).cumsum(2), ((0, 0), (1, 0), (1, 0)))
-    block = csum[:, lh:, lw:] - csum[:, :-lh, lw:] - csum[:, lh:, :-lw] + csum[:, :-lh, :-lw]
-    free = (block == 0).reshape(k, -1)                                                # corners (y0, x0)
+    ny, nx = size - lh + 1, size - lw + 1
+    blocked = np.zeros((k, ny, nx), dtype=bool)                                      # by top-left corner
+    for dy in range(lh):
+        for dx in range(lw):
+            blocked |= obstacles[:, dy:dy + ny, dx:dx + nx]
+    free = ~blocked.reshape(k, -1)
     free[~free.any(axis=1)] = True  # practically never: any block, obstacles cleared below
-    count = free.sum(axis=1)
-    pick = np.array([rng.integers(c) for rng, c in zip(rngs, count)], dtype=np.int64)
+    pick = np.floor(u[:, -1] * free.sum(axis=1)).astype(np.int64)
     corner = np.argmax(free.cumsum(axis=1) > pick[:, None], axis=1)
-    y0, x0 = np.divmod(corner, block.shape[2])
+    y0, x0 = np.divmod(corner, nx)
     landing = (((cells >= y0[:, None]) & (cells < y0[:, None] + lh))[:, :, None]
                & ((cells >= x0[:, None]) & (cells < x0[:, None] + lw))[:, None, :])
     return obstacles & ~landing, landing
@@ -214,7 +216,8 @@ def _bfs_bitrows(obstacles: np.ndarray, landing: np.ndarray) -> np.ndarray:
                 planes[b] |= nxt
         front = nxt
     bits = np.unpackbits(planes.astype("<u8", copy=False).view(np.uint8).reshape(nbits, k, m, 8), axis=-1, bitorder="little")[..., :m]
-    dist = np.tensordot(1 << np.arange(nbits), bits, axes=(0, 0)).astype(np.int32)
+    weights = (1 << np.arange(nbits)).astype(np.float32)
+    dist = (weights @ bits.reshape(nbits, -1).astype(np.float32)).reshape(k, m, m).astype(np.int32)
     reached = np.unpackbits((free & ~todo).astype("<u8", copy=False).view(np.uint8).reshape(k, m, 8), axis=-1, bitorder="little")[..., :m].astype(bool)
     dist[~reached] = -1
     return dist
