@@ -12,6 +12,9 @@ Writing (the evaluation harness calls exactly these hooks):
         rec.step(state, new_state, result, running)  # one /episode/step per running env
         rec.end(new_state, finished, metrics)        # one /episode/summary each, then a flush
 
+With VectorEnv's auto-reset: `rec.step(prev, state, result, running, finished=finished)`, then
+`rec.end(finished.state, finished.envs, finished.metrics)` and `rec.begin(state, finished.envs)`.
+
 `end` finishes the MCAP chunk in progress and hands it to the OS, so a process killed afterwards
 keeps every episode that had ended; `recover` turns such a truncated file into a valid one.
 Log times are a pure function of (episode id, t), so the same seed and actions give a byte-identical
@@ -73,7 +76,7 @@ MAX_EPISODE_ID = (2 ** 63 - 1) // EPISODE_NS - 2
 COMPRESSIONS = ("zstd", "lz4", "none")
 WRITERS = ("fast", "mcap")
 """Recorder backends: "fast" (default) is this module's lean chunked writer; "mcap" is the reference
-mcap.writer.Writer (about 10 us more per message). Both give byte-identical files (tested)."""
+mcap.writer.Writer (5-10 us more per message). Both give byte-identical files (tested)."""
 
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
 _OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_DATA_END = 1, 2, 3, 4, 5, 6, 15
@@ -469,7 +472,10 @@ class Recorder:
     WorldConfig are converted), stored in the /run message. compression: "zstd" (default), "lz4" or
     "none", per chunk. chunk_size: a chunk is also finished when it grows past this many bytes
     (uncompressed). fsync: also fsync at every episode end (survives power loss, not only a killed
-    process; costs a disk sync per finished episode).
+    process; costs a disk sync per finished episode). writer: "fast" (default) or "mcap" (the
+    reference mcap.writer.Writer; same bytes, slower), see WRITERS.
+
+    Episode ids must be unique among the episodes in flight at one time (one seeded stream per file).
     """
 
     def __init__(self, path, metadata: dict | None = None, *, compression: str = "zstd",
@@ -531,8 +537,14 @@ class Recorder:
         ids = state.episode_id[envs]
         if (ids < 0).any() or (ids > MAX_EPISODE_ID).any():
             raise ValueError(f"begin: episode ids must be in 0..{MAX_EPISODE_ID}; got {ids.tolist()}")
+        if (state.t[envs] != 0).any():
+            raise ValueError(f"begin: envs {envs[state.t[envs] != 0].tolist()} are not at t = 0 (call begin right "
+                             f"after reset)")
         m = state.size
-        n = state.present[envs].sum(axis=1)
+        present = state.present[envs]
+        n = present.sum(axis=1)
+        if (present != (np.arange(present.shape[1]) < n[:, None])).any():
+            raise ValueError("begin: launched UAVs must hold the first slots of each env (as reset gives them)")
         masks = {name: _encode_masks(getattr(state, name)[envs])
                  for name in ("obstacles", "landing", "explorable", "explored")}
         position = state.position[envs].tolist()
@@ -546,13 +558,17 @@ class Recorder:
         self._open[envs] = ids
         self._num_uavs[envs] = n
 
-    def step(self, prev_state, new_state, result, envs) -> None:
+    def step(self, prev_state, new_state, result, envs, finished=None) -> None:
         """One /episode/step per env of `envs` (those running during the step).
 
-        prev_state: the state given to `core.step`; new_state, result: what it returned, before any
-        auto-reset (VectorEnv users: pass the finished envs' rows from `Finished.state` or record
-        before the reset). Newly revealed cells = new_state.explored & ~prev_state.explored.
+        prev_state: the state given to `core.step`; new_state, result: what it returned. Newly
+        revealed cells = new_state.explored & ~prev_state.explored. With VectorEnv's auto-reset,
+        new_state already holds the next episodes of the finished envs: pass its `Finished` as
+        `finished` and its final states are used for those envs.
         """
+        if finished is not None and len(finished.envs):
+            from .env.state import put_states
+            new_state = put_states(new_state, np.asarray(finished.envs), finished.state)
         self._check_open()
         envs = _as_envs(envs)
         k = len(envs)
@@ -567,7 +583,8 @@ class Recorder:
                              f"has {int(self._open[bad])} in progress there (-1: none); call begin()/end()")
         if (new_state.episode_id[envs] != ids).any():
             raise ValueError("step: new_state holds other episodes than prev_state in some of envs (auto-reset "
-                             "before recording?); pass the state that core.step returned")
+                             "before recording?); pass the state that core.step returned, or VectorEnv's "
+                             "Finished as finished=")
         acted = result.was_active[envs]
         if not acted.any(axis=1).all():
             bad = int(envs[~acted.any(axis=1)][0])
@@ -682,87 +699,96 @@ class Recorder:
 # ------------------------------------------------------------------------------------------ scanning
 @dataclass
 class _Scan:
-    """The records of an MCAP file read in file order, up to its end or its first broken record."""
+    """What streaming through an MCAP file found; filled in while `_records` runs."""
 
+    path: Path
     library: str = ""
     profile: str = ""
     schemas: dict = field(default_factory=dict)    # id -> mcap Schema
     channels: dict = field(default_factory=dict)   # id -> mcap Channel
-    messages: list = field(default_factory=list)   # mcap Message, file order
-    compression: str = ""
+    compression: str = ""                          # of the first chunk
     complete: bool = False                         # the data section ended (DataEnd or Footer seen)
     error: str | None = None                       # why reading stopped early
-    offset: int = 0                                # byte offset of the break (or of the end)
+    offset: int = 0                                # byte offset of the break (or of the data end)
 
 
-def _scan(path) -> _Scan:
-    """Read an MCAP file record by record; stop at the first record that is cut off or does not parse.
+def _records(scan: _Scan):
+    """Yield the Message records of scan.path in file order, one chunk at a time, recording schemas
+    and channels in `scan`; stop at the first record that is cut off or does not parse (scan.error).
 
-    Raises ValueError when the file is not an MCAP file at all.
+    Raises ValueError at once when the file is not an MCAP file at all.
     """
     from mcap.data_stream import ReadDataStream
     from mcap.records import Channel, Chunk, Header, Message, Schema
     from mcap.stream_reader import breakup_chunk
 
-    out = _Scan()
-    path = Path(path)
-    with open(path, "rb") as f:
+    with open(scan.path, "rb") as f:
         size = os.fstat(f.fileno()).st_size
         if f.read(len(_MCAP_MAGIC)) != _MCAP_MAGIC:
-            raise ValueError(f"{path} is not an MCAP file (it does not start with the MCAP magic bytes)")
+            raise ValueError(f"{scan.path} is not an MCAP file (it does not start with the MCAP magic bytes)")
         pos = len(_MCAP_MAGIC)
-
-        def take(record):
-            if isinstance(record, Schema):
-                out.schemas[record.id] = record
-            elif isinstance(record, Channel):
-                out.channels[record.id] = record
-            elif isinstance(record, Message):
-                out.messages.append(record)
-
         while True:
-            out.offset = pos
+            scan.offset = pos
             head = f.read(9)
-            if len(head) == 0:
-                out.error = "the file ends before the data section ends"
-                break
             if len(head) < 9:
-                out.error = "a record header is cut off"
-                break
+                scan.error = "the file ends before its data section does" if not head else "a record header is cut off"
+                return
             opcode, length = struct.unpack("<BQ", head)
             if length > size - pos - 9:
-                out.error = f"record (opcode {opcode}) of {length} bytes is cut off"
-                break
+                scan.error = f"a record (opcode {opcode}) of {length} bytes is cut off"
+                return
             body = f.read(length)
             try:
                 stream = ReadDataStream(io.BytesIO(body))
                 if opcode == _OP_CHUNK:
                     chunk = Chunk.read(stream)
                     records = breakup_chunk(chunk, validate_crc=True)
-                    out.compression = chunk.compression
-                    for r in records:
-                        take(r)
+                    scan.compression = scan.compression or chunk.compression
                 elif opcode == _OP_HEADER:
                     header = Header.read(stream)
-                    out.library, out.profile = header.library, header.profile
+                    scan.library, scan.profile = header.library, header.profile
+                    records = []
                 elif opcode == _OP_SCHEMA:
-                    take(Schema.read(stream))
+                    records = [Schema.read(stream)]
                 elif opcode == _OP_CHANNEL:
-                    take(Channel.read(stream))
+                    records = [Channel.read(stream)]
                 elif opcode == _OP_MESSAGE:
-                    take(Message.read(stream, length))
+                    records = [Message.read(stream, length)]
                 elif opcode in (_OP_DATA_END, _OP_FOOTER):
-                    out.complete = True
-                    break
-            except Exception as err:  # noqa: BLE001 - any parse failure is the break
-                out.error = f"record (opcode {opcode}) does not parse: {type(err).__name__}: {err}"
-                break
+                    scan.complete = True
+                    return
+                else:
+                    records = []
+            except Exception as err:  # noqa: BLE001 - any record that does not parse is the break
+                scan.error = f"a record (opcode {opcode}) does not parse: {type(err).__name__}: {err}"
+                return
             pos += 9 + length
-    return out
+            for r in records:
+                if isinstance(r, Message):
+                    yield r
+                elif isinstance(r, Schema):
+                    scan.schemas[r.id] = r
+                elif isinstance(r, Channel):
+                    scan.channels[r.id] = r
 
 
-def _validate(scan: _Scan, path) -> dict:
+def _topic_messages(scan: _Scan):
+    """Yield (topic, Message) of the file's uavbench channels; the channels are validated before the
+    first message (they precede it in the file) or, in a file without messages, at its end."""
+    topics = None
+    for msg in _records(scan):
+        if topics is None:
+            topics = _validate(scan)
+        topic = topics.get(msg.channel_id)
+        if topic in TOPICS:
+            yield topic, msg
+    if topics is None and (scan.complete or scan.channels):
+        _validate(scan)
+
+
+def _validate(scan: _Scan) -> dict:
     """Check the schemas and channels are this tool's at this version; returns channel id -> topic."""
+    path = scan.path
     by_topic = {c.topic: c for c in scan.channels.values()}
     run = by_topic.get(TOPIC_RUN)
     run_schema = scan.schemas.get(run.schema_id) if run is not None else None
@@ -772,14 +798,14 @@ def _validate(scan: _Scan, path) -> dict:
                          f"{TOOL}.* schema (topics: {topics}; writer: {scan.library!r})")
     for topic in TOPICS:
         channel = by_topic.get(topic)
-        if channel is None:
-            raise ValueError(f"{path}: {TOOL} recording without a {topic} channel")
-        schema = scan.schemas.get(channel.schema_id)
+        schema = scan.schemas.get(channel.schema_id) if channel is not None else None
         name = schema.name if schema is not None else None
         if name != SCHEMA_NAMES[topic]:
             if name is not None and name.split("/")[0] == SCHEMA_NAMES[topic].split("/")[0]:
                 raise ValueError(f"{path}: schema version mismatch on {topic}: the file has {name!r}, this "
                                  f"reader reads {SCHEMA_NAMES[topic]!r} (schema version {SCHEMA_VERSION})")
+            if channel is None:
+                raise ValueError(f"{path}: {TOOL} recording without a {topic} channel (before its first message)")
             raise ValueError(f"{path}: channel {topic} has schema {name!r}; expected {SCHEMA_NAMES[topic]!r}")
         if schema.encoding != SCHEMA_ENCODING or channel.message_encoding != MESSAGE_ENCODING:
             raise ValueError(f"{path}: channel {topic} uses schema encoding {schema.encoding!r} / message encoding "
@@ -852,45 +878,33 @@ class Episode:
             yield flat.reshape(self.size, self.size)
 
 
-def read_run(path) -> dict:
-    """The /run message of a recording (validated like read_episodes)."""
-    return _read(path, complete_only=True)[0]
+def _decode(topic: str, msg, path) -> dict:
+    try:
+        return json.loads(msg.data)
+    except ValueError as err:
+        raise ValueError(f"{path}: a {topic} message is not valid JSON ({err})") from None
 
 
-def read_episodes(path, *, complete_only: bool = True) -> list[Episode]:
-    """The episodes of a recording, in the order they ended (then, with complete_only=False, the
-    episodes without a summary, in the order they started).
+def iter_episodes(path, *, complete_only: bool = True):
+    """Yield the episodes of a recording as their summaries arrive (memory: the episodes in flight);
+    with complete_only=False, the episodes without a summary follow at the end.
 
-    Raises ValueError naming the problem for a file that is not MCAP, is truncated (use `recover`),
-    was written by another tool, or uses another schema version.
+    Raises ValueError naming the problem for a file that is not MCAP, was written by another tool or
+    uses another schema version (before the first episode), or is truncated (after the episodes
+    before the break: `recover` turns it into a valid file).
     """
-    return _read(path, complete_only)[1]
-
-
-def _read(path, complete_only: bool):
-    scan = _scan(path)
-    if not scan.complete:
-        raise ValueError(f"{path} is truncated or corrupt at byte {scan.offset} ({scan.error}); "
-                         f"`python -m benchmark recover BROKEN FIXED` salvages its complete episodes")
-    topics = _validate(scan, path)
+    scan = _Scan(Path(path))
     run = None
     active: dict[int, Episode] = {}
-    done: list[Episode] = []
     started: list[Episode] = []
-    for msg in scan.messages:
-        topic = topics.get(msg.channel_id)
-        if topic not in TOPICS:
-            continue
-        try:
-            data = json.loads(msg.data)
-        except ValueError as err:
-            raise ValueError(f"{path}: a {topic} message is not valid JSON ({err})") from None
+    for topic, msg in _topic_messages(scan):
+        data = _decode(topic, msg, path)
         if topic == TOPIC_RUN:
             _check_run(data, path)
             run = data
             continue
         if run is None:
-            raise ValueError(f"{path}: {topic} message before the {TOPIC_RUN} message")
+            raise ValueError(f"{path}: a {topic} message before the {TOPIC_RUN} message")
         try:
             eid = data["episode_id"]
             if topic == TOPIC_MAP:
@@ -904,7 +918,8 @@ def _read(path, complete_only: bool):
                              start={"position": data["position"], "energy": data["energy"]},
                              steps=[], summary=None, run=run)
                 active[eid] = ep
-                started.append(ep)
+                if not complete_only:
+                    started.append(ep)
             elif topic == TOPIC_STEP:
                 if eid not in active:
                     raise ValueError(f"{path}: step t={data.get('t')} of episode {eid}, which has no map message")
@@ -914,14 +929,38 @@ def _read(path, complete_only: bool):
                     raise ValueError(f"{path}: summary of episode {eid}, which has no map message")
                 ep = active.pop(eid)
                 ep.summary = data
-                done.append(ep)
+                yield ep
         except KeyError as err:
             raise ValueError(f"{path}: a {topic} message lacks the field {err}") from None
+    if not scan.complete:
+        raise ValueError(f"{path} is truncated or corrupt at byte {scan.offset} ({scan.error}); "
+                         f"`python -m benchmark recover BROKEN FIXED` salvages its complete episodes")
     if run is None:
         raise ValueError(f"{path}: no {TOPIC_RUN} message")
     if not complete_only:
-        done += [ep for ep in started if ep.summary is None]
-    return run, done
+        yield from (ep for ep in started if ep.summary is None)
+
+
+def read_episodes(path, *, complete_only: bool = True) -> list[Episode]:
+    """The episodes of a recording, in the order they ended (then, with complete_only=False, the
+    episodes without a summary, in the order they started).
+
+    Raises ValueError naming the problem for a file that is not MCAP, is truncated (use `recover`),
+    was written by another tool, or uses another schema version. For long evaluations,
+    `iter_episodes` streams instead of holding every episode.
+    """
+    return list(iter_episodes(path, complete_only=complete_only))
+
+
+def read_run(path) -> dict:
+    """The /run message of a recording (the file is validated up to it; nothing after it is read)."""
+    scan = _Scan(Path(path))
+    for topic, msg in _topic_messages(scan):
+        if topic == TOPIC_RUN:
+            run = _decode(topic, msg, path)
+            _check_run(run, path)
+            return run
+    raise ValueError(f"{path}: no {TOPIC_RUN} message" + ("" if scan.complete else f" ({scan.error})"))
 
 
 def reconstruct_metrics(episode: Episode) -> dict:
@@ -944,7 +983,7 @@ def reconstruct_metrics(episode: Episode) -> dict:
     returned = [i for i in range(n) if status[i] == "returned"]
     left = sum(final["energy"][i] for i in returned)
     total_penalty = 0.0
-    for p in penalty:
+    for p in penalty:   # the core sums the slots in order, starting from 0.0
         total_penalty += p
     return {
         "exploration_rate": int((explored & explorable).sum()) / max(int(explorable.sum()), 1),
@@ -961,48 +1000,55 @@ def reconstruct_metrics(episode: Episode) -> dict:
 
 # ------------------------------------------------------------------------------------------ recovery
 def recover(broken_path, fixed_path, *, keep_partial: bool = False) -> int:
-    """Salvage a truncated recording: read it chunk by chunk up to the first broken record and write a
-    valid MCAP with its schemas, channels, the /run message and every complete episode (map, all
-    steps, summary). Episodes cut off by the break are dropped unless keep_partial=True (then every
-    message before the break is kept). Returns the number of complete episodes salvaged.
-    """
-    from mcap.writer import CompressionType, Writer
+    """Salvage a truncated recording (e.g. of a killed evaluation) into a valid MCAP file.
 
-    scan = _scan(broken_path)
-    if not scan.channels and scan.error:
-        raise ValueError(f"{broken_path}: nothing to salvage, the file breaks at byte {scan.offset} before its "
-                         f"schemas and channels ({scan.error})")
-    topics = _validate(scan, broken_path)
-    keep = []
+    Streams the chunks of `broken_path` up to the first record that is cut off or fails its CRC and
+    writes `fixed_path` with the same header, schemas and channels, the /run message and every
+    complete episode (map, all steps, summary), each episode's messages together in the order they
+    were written (log times unchanged). Episodes cut off by the break are dropped, unless
+    keep_partial=True: then every message before the break is kept, in file order. Memory: the
+    messages of the episodes in flight. Returns the number of complete episodes salvaged.
+    """
+    scan = _Scan(Path(broken_path))
+    writer = f = None
     pending: dict[int, list] = {}
     complete = 0
-    for msg in scan.messages:
-        topic = topics.get(msg.channel_id)
-        if topic not in (TOPIC_MAP, TOPIC_STEP, TOPIC_SUMMARY):
-            keep.append(msg)
-            continue
-        eid = json.loads(msg.data)["episode_id"]
-        if topic == TOPIC_MAP:
-            pending[eid] = [msg]
-        elif eid in pending:
-            pending[eid].append(msg)
-            if topic == TOPIC_SUMMARY:
-                keep.extend(pending.pop(eid))
-                complete += 1
-    if keep_partial:
-        keep = list(scan.messages)
-    compression = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4}.get(scan.compression,
-                                                                                CompressionType.NONE)
-    with open(fixed_path, "wb") as f:
-        writer = Writer(f, compression=compression)
-        writer.start(profile=scan.profile, library=scan.library)
-        schema_ids = {sid: writer.register_schema(s.name, s.encoding, s.data) for sid, s in scan.schemas.items()}
-        channel_ids = {cid: writer.register_channel(c.topic, c.message_encoding, schema_ids.get(c.schema_id, 0),
-                                                    dict(c.metadata))
-                       for cid, c in scan.channels.items()}
-        for msg in keep:
-            writer.add_message(channel_ids[msg.channel_id], msg.log_time, msg.data, msg.publish_time, msg.sequence)
+    channel_ids = {}
+    try:
+        for topic, msg in _topic_messages(scan):
+            if writer is None:   # schemas and channels are known by the first message
+                f = open(fixed_path, "wb")
+                writer = _ChunkedMcapWriter(f, compression=scan.compression or "none", chunk_size=1 << 20,
+                                            library=scan.library, profile=scan.profile)
+                schema_ids = {sid: writer.register_schema(s.name, s.encoding, s.data)
+                              for sid, s in scan.schemas.items()}
+                channel_ids = {cid: writer.register_channel(c.topic, c.message_encoding,
+                                                            schema_ids.get(c.schema_id, 0), c.metadata)
+                               for cid, c in scan.channels.items()}
+            if topic == TOPIC_RUN or keep_partial:
+                held = [msg]
+                if topic == TOPIC_SUMMARY:
+                    complete += 1
+            else:
+                eid = json.loads(msg.data)["episode_id"]
+                if topic == TOPIC_MAP:
+                    pending[eid] = [msg]
+                    held = []
+                elif eid in pending:
+                    pending[eid].append(msg)
+                    held = pending.pop(eid) if topic == TOPIC_SUMMARY else []
+                    complete += topic == TOPIC_SUMMARY
+                else:
+                    held = []
+            for m in held:
+                writer.add_message(channel_ids[m.channel_id], m.log_time, m.data, m.publish_time, m.sequence)
+        if writer is None:
+            raise ValueError(f"{broken_path}: nothing to salvage, the file breaks at byte {scan.offset} before "
+                             f"its first message ({scan.error})")
         writer.finish()
+    finally:
+        if f is not None:
+            f.close()
     return complete
 
 
