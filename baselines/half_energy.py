@@ -6,9 +6,9 @@ Exact rule, per UAV (vectorised over environments and slots):
   a cell equal to the previous entry (hover, or a move the safety controller replaced) is not added.
   Consecutive entries are therefore 4-adjacent.
 * Explore: until the turn, the UAV takes the inner policy's action.
-* Turn: at the first `act` where energy <= initial_energy / 2 (i.e. 2 * energy <= b0; energy is what
-  is left after the steps taken so far), the UAV stops recording and starts retracing. The turn is
-  sticky.
+* Turn: at the first `act` where energy - reserve <= initial_energy / 2 (i.e. 2 * (energy - reserve)
+  <= b0; energy is what is left after the steps taken so far; reserve = 1 by default, the landing
+  step), the UAV stops recording and starts retracing. The turn is sticky.
 * Retrace: it moves to the previous entry of its path, one entry per step, back to its start cell
   (a landing cell), then lands there (with `land_on="start"`, the default). With
   `land_on="first_landing_cell"` it lands at the first landing cell it reaches on the reversed path.
@@ -16,9 +16,9 @@ Exact rule, per UAV (vectorised over environments and slots):
   tries again next step (two retracing UAVs that want each other's cells wait until they run dry).
 
 It does not shorten loops of the recorded path, and cannot explore on the way back (the paper's
-point). With b0 even and a path without revisits or hovers the retrace needs b0/2 + 1 steps but has
-b0/2 energy, so an inner policy that never hovers nor revisits can run dry on the last step; that is
-the rule as the paper states it.
+point). The reserve is our reading [choice]: turning at exactly half (reserve=0) leaves b0/2 energy
+for a retrace of up to b0/2 moves plus the landing step, so a UAV that moved on every step ran dry
+on its landing cell; with reserve=1 it lands with >= 0 left unless it had to wait for another UAV.
 """
 from __future__ import annotations
 
@@ -45,11 +45,14 @@ class HalfEnergyReturn:
 
     name = "half_energy_return"
 
-    def __init__(self, inner: Policy, land_on: str = "start"):
+    def __init__(self, inner: Policy, land_on: str = "start", reserve: int = 1):
         if land_on not in LAND_ON:
             raise ValueError(f"land_on={land_on!r} is not valid; allowed values: {', '.join(LAND_ON)}")
+        if int(reserve) < 0:
+            raise ValueError(f"reserve={reserve} must be >= 0 (energy kept for the landing step)")
         self.inner = inner
         self.land_on = land_on
+        self.reserve = int(reserve)
         self.path: np.ndarray | None = None
         """[E, U, L] int64 flat cells y*M+x of each UAV's recorded path."""
         self.length: np.ndarray | None = None
@@ -97,7 +100,7 @@ class HalfEnergyReturn:
         arrived = (self.index[env, slot] > 0) & (here[env, slot] == prev)
         self.index[env[arrived], slot[arrived]] -= 1
 
-        turn = active & ~self.retracing & (2 * state.energy <= state.initial_energy)
+        turn = active & ~self.retracing & (2 * (state.energy - self.reserve) <= state.initial_energy)
         self.index[turn] = self.length[turn] - 1
         self.retracing |= turn
 

@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .env import (PENALTIES, WORLD_PRESETS, Episodes, WorldConfig, episode_metrics, observe, reset,
-                  sample_episodes, step, world_preset)
+from .env import (PENALTIES, WORLD_PRESETS, WorldConfig, episode_metrics, observe, reset, sample_episodes, step,
+                  world_preset)
 from .env.config import check_difficulty
 from .policy import Policy
 from .stats import bootstrap_mean_ci, wilson_ci
@@ -38,6 +38,9 @@ DEVICES = ("auto", "cpu", "cuda")
 
 class _NullBar:
     def update(self, n=1):
+        pass
+
+    def set_postfix_str(self, text, refresh=True):
         pass
 
     def close(self):
@@ -71,13 +74,15 @@ def run_episodes(policy: Policy, episodes, config: WorldConfig, recorder=None, b
         new_state, result = step(state, actions, config)
         if recorder is not None:
             recorder.step(state, new_state, result, running)
+            ended = running[result.done[running]]
+            if ended.size:  # summarise (and flush) every episode as soon as it ends
+                recorder.end(new_state, ended, {k: v[ended] for k, v in episode_metrics(new_state).items()})
         if bar is not None:
             bar.update(int(result.done[running].sum()))
+            if int(new_state.t.max()) % 25 == 0:
+                bar.set_postfix_str(f"step {int(new_state.t.max())}", refresh=False)
         state, done = new_state, result.done
-    metrics = episode_metrics(state)
-    if recorder is not None:
-        recorder.end(state, envs, metrics)
-    return state, metrics
+    return state, episode_metrics(state)
 
 
 def _world_config(world, penalty: str) -> tuple[str, WorldConfig]:
@@ -123,7 +128,7 @@ def evaluate(policy: Policy, *, uavs=(2, 3, 4, 5, 6), episodes: int = 100, seed:
         for n in counts:
             rec, own = recorder, False
             if recorder is not None and not hasattr(recorder, "begin"):
-                rec = recorder(n, {**meta, "uavs": n, "episodes": int(episodes), "policy_describe": info})
+                rec = recorder(n, {**meta, "policy": info, "uavs": n, "episodes": int(episodes), "config": config})
                 own = True
             try:
                 for lo in range(0, int(episodes), int(batch_size)):
@@ -149,7 +154,7 @@ def summarize(df: pd.DataFrame, confidence: float = 0.95, n_resamples: int = 999
     bootstrap interval, pooled return rate (sum returned / sum launched) with a Wilson interval."""
     keys = [c for c in GROUP_COLUMNS if c in df.columns]
     rows = []
-    for group, part in df.groupby(keys, sort=True):
+    for group, part in df.groupby(keys, sort=True, dropna=False):  # empty variants read back as NaN
         group = group if isinstance(group, tuple) else (group,)
         mean, lo, hi = bootstrap_mean_ci(part["exploration_rate"].to_numpy(), confidence, n_resamples, seed)
         returned, launched = int(part["returned"].sum()), int(part["launched"].sum())
@@ -164,7 +169,9 @@ def summarize(df: pd.DataFrame, confidence: float = 0.95, n_resamples: int = 999
 
 def format_summary(summary: pd.DataFrame) -> str:
     """The summary as a text table with percentages and intervals."""
-    out = summary[[c for c in GROUP_COLUMNS if c in summary.columns and c != "variant"] + ["episodes"]].copy()
+    shown = [c for c in GROUP_COLUMNS if c in summary.columns
+             and not (c == "variant" and not summary[c].fillna("").astype(str).str.len().any())]
+    out = summary[shown + ["episodes"]].copy()
     out["exploration %"] = [f"{100 * m:.2f} [{100 * lo:.2f}, {100 * hi:.2f}]"
                             for m, lo, hi in summary[["exploration", "exploration_lo", "exploration_hi"]].to_numpy()]
     out["return %"] = [f"{100 * m:.2f} [{100 * lo:.2f}, {100 * hi:.2f}]"
@@ -258,7 +265,7 @@ def main_evaluate(argv=None) -> int:
     try:
         policy = make_policy(args.policy, checkpoint=args.checkpoint, device=args.device, world_config=config,
                              seed=args.seed, inner=args.inner)
-    except (ValueError, FileNotFoundError, ImportError, OSError) as err:
+    except (ValueError, ImportError, OSError, RuntimeError) as err:  # RuntimeError: e.g. a bad checkpoint
         parser.error(f"--policy {args.policy}: {err}")
 
     df = evaluate(policy, uavs=args.uavs, episodes=args.episodes, seed=args.seed, difficulty=difficulty,
@@ -296,23 +303,23 @@ def _agent_steps_per_s(num_envs: int, uavs: int, iters: int, repeats: int) -> tu
     import torch
     config = WorldConfig()
     state = reset(sample_episodes(0, np.arange(num_envs), config, num_uavs=uavs), config)
+    from agents.network import QNetwork
+    variant = "global_local+centering"
+    net = QNetwork(variant).eval()  # random weights: the speed does not depend on them
+    obs = observe(state, config)
     try:
-        from agents.policy import RTNPolicy  # the real policy, when it exists
-        policy = RTNPolicy(device="cpu") if _accepts_device_only(RTNPolicy) else None
-    except ImportError:
+        from agents.policy import RTNPolicy  # the real evaluation policy, when it exists
+        policy = RTNPolicy(net, {"variant": variant}, device="cpu")
+    except (ImportError, TypeError, ValueError, KeyError):
         policy = None
     if policy is not None:
-        obs = observe(state, config)
         policy.begin(state, np.arange(num_envs))
 
         def once():
             policy.act(state, obs)
-        what = "agents.policy.RTNPolicy.act"
+        what = f"agents.policy.RTNPolicy.act (greedy, {variant}, random weights, cpu)"
     else:
-        from agents.network import QNetwork
         from agents.processing import process
-        net = QNetwork("global_local+centering").eval()
-        obs = observe(state, config)
         env, slot = np.nonzero(obs.active)
         maps = torch.from_numpy(obs.maps[env])
         pos = torch.from_numpy(obs.position[env, slot])
@@ -320,8 +327,8 @@ def _agent_steps_per_s(num_envs: int, uavs: int, iters: int, repeats: int) -> tu
 
         def once():
             with torch.inference_mode():
-                net(process(maps, pos, "global_local+centering"), scalar).argmax(dim=1)
-        what = "agents.processing.process + QNetwork('global_local+centering') + argmax"
+                net(process(maps, pos, variant), scalar).argmax(dim=1)
+        what = f"agents.processing.process + QNetwork({variant!r}) + argmax under inference_mode"
     agents_per_call = int(state.active.sum())
     once()
     rates = []
@@ -331,18 +338,6 @@ def _agent_steps_per_s(num_envs: int, uavs: int, iters: int, repeats: int) -> tu
             once()
         rates.append(iters * agents_per_call / (time.perf_counter() - t0))
     return statistics.median(rates), what
-
-
-def _accepts_device_only(cls) -> bool:
-    """Whether cls(device=...) builds an (untrained) policy without a checkpoint."""
-    import inspect
-    try:
-        sig = inspect.signature(cls)
-    except (TypeError, ValueError):
-        return False
-    required = [p for p in sig.parameters.values()
-                if p.default is inspect.Parameter.empty and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
-    return "device" in sig.parameters and not required
 
 
 def bench_section(args) -> dict:

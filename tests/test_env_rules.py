@@ -583,7 +583,7 @@ def test_observation_channels_by_hand():
 
 def test_observation_energy_scale_follows_config():
     assert WorldConfig().energy_scale == 450.0
-    assert world_preset("tight").energy_scale == 200.0
+    assert world_preset("tight").energy_scale == 450.0   # one scale for every preset, so networks transfer
     cfg = world(5, energy_norm=100.0)
     st, _ = start(["0 . . . ."] + [". . . . ."] * 4, energies=40, config=cfg)
     obs = observe(st, cfg)

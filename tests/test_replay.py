@@ -1,116 +1,139 @@
-"""benchmark.recording.replay: an MCAP episode converted to a Rerun .rrd that `rerun rrd verify` accepts.
-
-No test opens a viewer: spawning is only checked through the command it would run.
-"""
+"""agents.replay: packed storage round trip, next-state links, sampling, memory budget, state_dict."""
 from __future__ import annotations
-
-import os
-import shutil
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
-from benchmark.env import WorldConfig, reset, sample_episodes, step
-from benchmark.env.metrics import episode_metrics
-from benchmark.recording import (CELL_CLASSES, VIEWER_BIND, Recorder, cell_classes, main_replay, read_episodes,
-                                 replay, viewer_command)
-
-pytest.importorskip("rerun")
-
-CFG = WorldConfig(energy_range=(30, 40))
+from agents.policy import pack_active, world_energy_scale
+from agents.processing import VARIANTS, process
+from agents.replay import ReplayBuffer, bytes_per_transition
+from benchmark.env import VectorEnv, WorldConfig, observe, world_preset
 
 
-def _rerun_cli():
-    exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
-    return exe if Path(exe).exists() else None
+def _collect(variant, steps, capacity, num_envs=3, seed=0, keep=False, world=None):
+    """Random-action transitions into a buffer; optionally keep each slot's raw observation."""
+    world = world or world_preset("tight")
+    env = VectorEnv(num_envs, world, seed=seed)
+    env.reset()
+    scale = world_energy_scale(world)  # 200 for `tight`
+    buf = ReplayBuffer(capacity, variant, num_envs, world.max_uavs, seed=seed, energy_scale=scale)
+    rng = np.random.default_rng(seed)
+    raw = {}
+    for _ in range(steps):
+        obs = observe(env.state, world)
+        envs, uavs, packed, energy = pack_active(obs, variant, energy_scale=scale)
+        actions = rng.integers(0, 6, size=len(envs))
+        full = np.zeros((num_envs, world.max_uavs), dtype=np.int64)
+        full[envs, uavs] = actions
+        _, res, _ = env.step(full)
+        done = (res.landed | res.crashed)[envs, uavs]
+        slots = buf.add(envs, uavs, packed, energy, actions, res.reward[envs, uavs], done)
+        if keep:
+            for j, s in enumerate(slots):
+                raw[int(s)] = (obs.maps[envs[j]].copy(), obs.position[envs[j], uavs[j]].copy(),
+                               float(obs.energy[envs[j], uavs[j]]), int(actions[j]),
+                               float(res.reward[envs[j], uavs[j]]), bool(done[j]), (int(envs[j]), int(uavs[j])))
+    return buf, raw
 
 
-def _run_cli(*args):
-    exe = _rerun_cli()
-    if exe is None:
-        pytest.skip("the rerun CLI (shipped in the rerun-sdk wheel) is not installed")
-    # RERUN_APP_ONLY: no analytics opt-in banner; nothing is spawned.
-    return subprocess.run([exe, *args], capture_output=True, text=True, timeout=120,
-                          env={**os.environ, "RERUN_APP_ONLY": "true"})
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_round_trip_float_views_equal_process_of_the_stored_observation(variant):
+    buf, raw = _collect(variant, steps=60, capacity=2000, keep=True)
+    slots = np.array(sorted(raw))
+    rng = np.random.default_rng(1)
+    pick = rng.choice(slots, size=40, replace=False)
+    b = buf.gather(pick)
+    views = buf.float_views(b.views)
+    maps = torch.from_numpy(np.stack([raw[int(s)][0] for s in pick]))
+    pos = torch.from_numpy(np.stack([raw[int(s)][1] for s in pick]))
+    expect = process(maps, pos, variant)
+    assert len(views) == len(expect)
+    for got, exp in zip(views, expect):
+        assert got.shape == exp.shape and torch.allclose(got, exp, atol=1e-6, rtol=0)
+    assert torch.equal(b.energy, torch.tensor([raw[int(s)][2] for s in pick], dtype=torch.float32))
+    assert torch.equal(b.action, torch.tensor([raw[int(s)][3] for s in pick]))
+    assert torch.equal(b.reward, torch.tensor([raw[int(s)][4] for s in pick], dtype=torch.float32))
+    assert torch.equal(b.done, torch.tensor([raw[int(s)][5] for s in pick]))
 
 
-@pytest.fixture(scope="module")
-def mcap_file(tmp_path_factory):
-    """Episodes 0..2 of stream 7 played one after another with random actions."""
-    path = tmp_path_factory.mktemp("replay") / "run.mcap"
-    rng = np.random.default_rng(7)
-    with Recorder(path, {"seed": 7, "config": CFG}) as rec:
-        for i in range(3):
-            state = reset(sample_episodes(7, [i], CFG, num_uavs=3), CFG)
-            rec.begin(state, [0])
-            while not state.done[0]:
-                new, res = step(state, rng.integers(0, 6, size=(1, 6)), CFG)
-                rec.step(state, new, res, [0])
-                state = new
-            rec.end(state, [0], episode_metrics(state))
-    return path
+def test_next_state_link_is_the_same_uavs_next_observation():
+    variant = "global_local+centering"
+    buf, raw = _collect(variant, steps=250, capacity=5000, keep=True)
+    nxt = buf.next.numpy()
+    complete = [s for s in raw if nxt[s] >= 0]
+    pending = [s for s in raw if nxt[s] < 0]
+    assert pending and all(not raw[s][5] for s in pending)  # the last step's non-done transitions
+    checked_done = checked_link = 0
+    for s in complete:
+        if raw[s][5]:
+            assert nxt[s] == s
+            checked_done += 1
+        else:
+            n = int(nxt[s])
+            assert n > s and raw[n][6] == raw[s][6]  # newer slot, same (env, uav)
+            e_s = raw[s][2]
+            assert abs(e_s - raw[n][2] - 1 / 200) < 1e-6  # one unit of energy later
+            checked_link += 1
+    assert checked_done > 0 and checked_link > 100
+    # s' of a sampled batch is process() of the next observation
+    b = buf.sample(64)
+    nv = buf.float_views(b.next_views)
+    for i in np.flatnonzero(~b.done.numpy())[:10]:
+        n = int(b.next_index[i])
+        exp = process(torch.from_numpy(raw[n][0][None]), torch.from_numpy(raw[n][1][None]), variant)
+        for got, e in zip(nv, exp):
+            assert torch.allclose(got[i:i + 1], e, atol=1e-6)
 
 
-def test_replay_writes_an_rrd_that_rerun_verifies(mcap_file, tmp_path):
-    rrd = tmp_path / "episode.rrd"
-    ep = replay(mcap_file, rrd=rrd)
-    assert ep.episode_id == 0 and rrd.stat().st_size > 0
-    verify = _run_cli("rrd", "verify", str(rrd))
-    assert verify.returncode == 0, verify.stdout + verify.stderr
-    printed = _run_cli("rrd", "print", str(rrd))
-    assert printed.returncode == 0, printed.stderr
-    for entity in ("world/grid", "world/uavs", "world/trajectories", "plots/energy/uav0", "plots/energy/uav2",
-                   "plots/exploration/exploration_rate", "events"):
-        assert entity in printed.stdout, entity
+def test_sampling_skips_pending_and_is_reproducible():
+    buf, _ = _collect("global_local+centering", steps=40, capacity=3000)
+    pending = np.flatnonzero(buf.next.numpy()[: len(buf)] < 0)
+    assert len(pending) > 0
+    idx = np.concatenate([buf.sample_indices(128) for _ in range(50)])
+    assert not np.isin(idx, pending).any()
+    a = ReplayBuffer(100, "none", 1, 6, seed=5)
+    b = ReplayBuffer(100, "none", 1, 6, seed=5)
+    assert np.array_equal(a.rng.integers(0, 1000, 10), b.rng.integers(0, 1000, 10))
 
 
-def test_replay_cli_picks_an_episode_by_id(mcap_file, tmp_path, capsys):
-    rrd = tmp_path / "two.rrd"
-    assert main_replay([str(mcap_file), "--episode", "2", "--rrd", str(rrd)]) == 0
-    assert "episode 2:" in capsys.readouterr().out and rrd.exists()
-    assert main_replay([str(mcap_file), "--episode", "9", "--rrd", str(rrd)]) == 1
-    assert "episode 9 is not in the recording" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        main_replay([str(mcap_file)])   # neither --rrd nor --spawn
+def test_wrap_around_keeps_links_valid():
+    buf, _ = _collect("centering", steps=200, capacity=300)
+    assert len(buf) == 300 and buf.added > 300
+    nxt = buf.next.numpy()
+    ok = nxt >= 0
+    # every complete transition's next slot holds the same UAV one step later: energy drops by one unit
+    sc = buf.scalar.numpy()
+    linked = ok & ~buf.done.numpy() & (nxt != np.arange(300))
+    assert linked.sum() > 100
+    assert np.allclose(sc[linked] - sc[nxt[linked]], 1 / 200, atol=1e-6)  # `tight`: energies / 200
 
 
-def test_python_m_benchmark_replay(mcap_file, tmp_path):
-    rrd = tmp_path / "cli.rrd"
-    root = Path(__file__).resolve().parents[1]
-    out = subprocess.run([sys.executable, "-m", "benchmark", "replay", str(mcap_file), "--rrd", str(rrd)],
-                         cwd=root, capture_output=True, text=True, timeout=120,
-                         env={**os.environ, "PYTHONPATH": str(root)})
-    assert out.returncode == 0, out.stderr
-    assert rrd.stat().st_size > 0
+def test_memory_of_50k_rtn_explorer_transitions_is_under_500_mb():
+    per = bytes_per_transition("global_local+centering")
+    assert per == 5_110 + 14
+    assert per * 50_000 <= 500e6
+    buf = ReplayBuffer(50_000, "global_local+centering", 16, 6)
+    assert buf.nbytes == 50_000 * per == buf.bytes_per_transition * 50_000
+    print(f"\nRTN-Explorer replay: {per} B/transition, {per * 50_000 / 1e6:.1f} MB for 50,000")
 
 
-def test_replay_needs_an_output(mcap_file):
-    with pytest.raises(ValueError, match="needs an output"):
-        replay(mcap_file)
+def test_state_dict_round_trip_restores_contents_and_sampler():
+    buf, _ = _collect("global_local", steps=30, capacity=1000)
+    sd = buf.state_dict()
+    other = ReplayBuffer(1000, "global_local", 3, 6, seed=99, energy_scale=200)
+    other.load_state_dict(sd)
+    assert (other.pos, other.size, other.added) == (buf.pos, buf.size, buf.added)
+    assert np.array_equal(other.pending, buf.pending)
+    ia, ib = buf.sample_indices(64), other.sample_indices(64)
+    assert np.array_equal(ia, ib)
+    x, y = buf.gather(ia), other.gather(ib)
+    for (b1, e1), (b2, e2) in zip(x.next_views, y.next_views):
+        assert torch.equal(b1, b2) and torch.equal(e1, e2)
+    with pytest.raises(ValueError, match="does not fit"):
+        ReplayBuffer(1000, "none", 3, 6).load_state_dict(sd)
 
 
-def test_spawned_viewer_binds_localhost_only():
-    cmd = viewer_command(9999, executable="rerun")
-    assert VIEWER_BIND == "127.0.0.1"
-    assert cmd[:5] == ["rerun", "--bind", "127.0.0.1", "--port", "9999"]
-
-
-def test_cell_classes_of_the_legend(mcap_file):
-    ep = read_episodes(mcap_file)[0]
-    classes = cell_classes(ep.obstacles, ep.landing, ep.explored)
-    assert {c for c, *_ in CELL_CLASSES} >= set(np.unique(classes).tolist())
-    assert (classes[ep.landing] == 3).all()
-    assert (classes[ep.explored & ep.obstacles & ~ep.landing] == 2).all()
-    assert (classes[~ep.explored & ~ep.obstacles & ~ep.landing] == 0).all()
-
-
-def test_rerun_reads_the_mcap_file_with_its_own_mcap_implementation(mcap_file):
-    """A second MCAP implementation (Rust, inside the rerun CLI) parses the recording and its schemas."""
-    info = _run_cli("mcap", "info", str(mcap_file))
-    assert info.returncode == 0, info.stderr
-    for name in ("uavbench.RunMetadata/v1", "uavbench.EpisodeMap/v1", "uavbench.EpisodeStep/v1",
-                 "uavbench.EpisodeSummary/v1"):
-        assert name in info.stdout
+def test_capacity_must_hold_two_collection_steps():
+    with pytest.raises(ValueError, match="capacity"):
+        ReplayBuffer(50, "none", 8, 6)

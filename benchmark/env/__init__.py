@@ -2,7 +2,8 @@
 from .config import (DIFFICULTY_LEVELS, PENALTIES, WORLD_PRESETS, GeneratorConfig, RewardConfig, WorldConfig,
                      world_preset)
 from .core import StepResult, reset, step
-from .maps import (Episodes, Scenario, distance_field, distance_fields, explorable_mask, generate_map, generate_maps,
+from .rules import move_table
+from .maps import (Episodes, Scenario, dilate, distance_field, distance_fields, explorable_mask, generate_map, generate_maps,
                    sample_episodes, sample_scenario)
 from .metrics import METRICS, episode_metrics
 from .observation import CHANNELS, NUM_CHANNELS, PAD_VALUES, Observation, observe
@@ -17,7 +18,7 @@ def parallel_env(*args, **kwargs):
 
 
 __all__ = [
-    "ACTION_DELTAS", "Episodes", "distance_fields", "generate_maps", "sample_episodes", "CHANNELS", "DIFFICULTY_LEVELS", "METRICS", "NUM_ACTIONS", "NUM_CHANNELS", "PAD_VALUES",
+    "ACTION_DELTAS", "Episodes", "dilate", "move_table", "distance_fields", "generate_maps", "sample_episodes", "CHANNELS", "DIFFICULTY_LEVELS", "METRICS", "NUM_ACTIONS", "NUM_CHANNELS", "PAD_VALUES",
     "PENALTIES", "WORLD_PRESETS", "Action", "EnvState", "Finished", "GeneratorConfig", "Observation",
     "RewardConfig", "Scenario", "StepResult", "VectorEnv", "WorldConfig", "distance_field", "episode_metrics",
     "explorable_mask", "generate_map", "observe", "parallel_env", "reset", "sample_scenario", "step",

@@ -86,9 +86,9 @@ class WorldConfig:
     """Inclusive range of the per-episode UAV count drawn in training [paper]."""
     energy_range: tuple[int, int] = (400, 450)
     """Inclusive range of the initial energy b0 drawn per UAV, in steps [paper]."""
-    energy_norm: float | None = None
-    """Energies in observations are divided by this; None means the configured maximum initial energy,
-    energy_range[1] (450 for `paper`) [choice]."""
+    energy_norm: float = 450.0
+    """Energies in observations are divided by this: the paper world's maximum initial energy, kept
+    for every world preset so that one trained network reads energies the same way everywhere [choice]."""
     sensing_radius: int = 1
     """r: the camera sees the (2r+1)^2 block around the UAV [paper r=1; ancestor r=2]."""
     reward: RewardConfig = field(default_factory=RewardConfig)
@@ -111,7 +111,7 @@ class WorldConfig:
     @property
     def energy_scale(self) -> float:
         """The divisor of energies in observations."""
-        return float(self.energy_norm if self.energy_norm is not None else self.energy_range[1])
+        return float(self.energy_norm)
 
     def with_penalty(self, penalty: str) -> "WorldConfig":
         """The same world with another landing-failure penalty (validated)."""
