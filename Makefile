@@ -4,7 +4,10 @@ VENV := .venv
 PYTHON := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: install test test-all bench params clean
+.PHONY: install test test-all bench params clean replay
+
+# Reproduction targets: table2 fig3 fig4 fig5 reproduce thresholds check-thresholds train-*.
+include mk/reproduce.mk
 
 install: $(STAMP)
 
@@ -21,6 +24,11 @@ test-all: $(STAMP)
 
 bench: $(STAMP)
 	$(PYTHON) -m benchmark bench --json
+
+replay: $(STAMP)
+	@f=$$(ls -t $$(find results runs -name '*.mcap' 2>/dev/null) 2>/dev/null | head -1); \
+	if [ -z "$$f" ]; then echo "no recording found under results/ or runs/ (record one with make table2 RECORD=1)"; exit 1; fi; \
+	echo "replaying $$f"; $(PYTHON) -m benchmark replay "$$f" --spawn
 
 clean:
 	rm -rf $(VENV) .pytest_cache

@@ -1,0 +1,86 @@
+# Reproduction of the paper's Table 2 and Fig. 3-5 (SPEC section 11): paper_figures/ + results/experiments.json.
+# Included from the top Makefile, which defines PYTHON and STAMP (not redefined here).
+#
+#   make table2 | fig3 | fig4 | fig5   stage 1 (evaluate every entry, UAVs 2..6) then stage 2 (summary.csv,
+#                                      <exp>.md, paper_figures/<exp>.png/.pdf); entries without a checkpoint
+#                                      are skipped and shown as "not trained yet"
+#   make reproduce                     all four
+#       EPISODES=100 (default; EPISODES=5000 is the paper's protocol)  SEED=0  RECORD=1 (MCAP recordings)
+#       THREADS=1 (torch threads of the RTN during evaluation; 1 is fastest on the shared 2-core machine)
+#   make train-table2 | train-fig4 | train-fig5
+#                                      train every agent of the experiment that has no checkpoint yet
+#                                      (PRESET=cpu) into runs/<experiment>/<entry>, then export the inference
+#                                      checkpoint + run record to results/checkpoints/<experiment>/<entry>/
+#   make thresholds                    results/thresholds.csv from the full evaluation (N_CI=10 episodes)
+#   make check-thresholds              CI: shipped checkpoints + frontier on N_CI seeded episodes; fails on a
+#                                      shortfall
+
+EPISODES ?= 100
+SEED ?= 0
+RECORD ?=
+PRESET ?= cpu
+N_CI ?= 10
+THREADS ?= 1
+RESULTS ?= results
+RUNS ?= runs
+PF = $(PYTHON) -m paper_figures
+
+# ---- trainer wiring -----------------------------------------------------------------------------
+# PLACEHOLDER: the trainer's export CLI is not final. `$(call PF_EXPORT,RUN_DIR,OUT)` must write the
+# small inference checkpoint of the finished run RUN_DIR to OUT (what `--policy rtn --checkpoint OUT`
+# loads); `$(call PF_RUN_RECORD,RUN_DIR,OUT)` must write its run record (JSON with the preset and the
+# gradient-step budget, read by `paper_figures report`: keys preset / total_gradient_steps at the top
+# level or under "train"). Today: agents.checkpoint's export of the newest checkpoint, and the run
+# folder's config.json copied as run.json.
+PF_TRAIN = $(PYTHON) -m benchmark train --preset $(PRESET)
+PF_RESUME = $(PYTHON) -m benchmark train --resume
+PF_EXPORT = $(PYTHON) -m agents.checkpoint export $(1) $(2)
+PF_RUN_RECORD = cp $(1)/config.json $(2)
+
+# $(call pf_agent,EXPERIMENT,ENTRY,VARIANT,PENALTY,D_M D_T): the rule that makes one checkpoint.
+# Order-only on $(STAMP): reinstalling the venv never retrains. A killed run is resumed.
+define pf_agent
+$(RESULTS)/checkpoints/$(1)/$(2)/agent.pt: | $(STAMP)
+	@if ls $(RUNS)/$(1)/$(2)/checkpoints/ckpt_*.pt >/dev/null 2>&1; then \
+	  echo "$(PF_RESUME) $(RUNS)/$(1)/$(2)"; $(PF_RESUME) $(RUNS)/$(1)/$(2); \
+	else \
+	  echo "$(PF_TRAIN) --variant $(3) --penalty $(4) --difficulty $(5) --out $(RUNS)/$(1)/$(2)"; \
+	  $(PF_TRAIN) --variant $(3) --penalty $(4) --difficulty $(5) --out $(RUNS)/$(1)/$(2); \
+	fi
+	mkdir -p $$(@D)
+	$$(call PF_EXPORT,$(RUNS)/$(1)/$(2),$$@)
+	$$(call PF_RUN_RECORD,$(RUNS)/$(1)/$(2),$$(@D)/run.json)
+endef
+
+# The agents (results/experiments.json "train"; tests/test_paper_figures.py checks the two agree).
+PF_TABLE2_AGENTS := none global_local centering global_local+centering
+PF_FIG4_AGENTS := constant euclidean manhattan
+PF_FIG5_AGENTS := d1_2 d2_1 d2_2
+PF_RTN := $(RESULTS)/checkpoints/table2/global_local+centering/agent.pt
+
+$(foreach v,$(PF_TABLE2_AGENTS),$(eval $(call pf_agent,table2,$(v),$(v),shortest_path,1 1)))
+$(foreach p,$(PF_FIG4_AGENTS),$(eval $(call pf_agent,fig4,$(p),global_local+centering,$(p),1 1)))
+$(foreach d,$(PF_FIG5_AGENTS),$(eval $(call pf_agent,fig5,$(d),global_local+centering,shortest_path,$(subst _, ,$(patsubst d%,%,$(d))))))
+
+.PHONY: table2 fig3 fig4 fig5 reproduce thresholds check-thresholds train-table2 train-fig4 train-fig5
+
+train-table2: $(STAMP) $(foreach v,$(PF_TABLE2_AGENTS),$(RESULTS)/checkpoints/table2/$(v)/agent.pt)
+train-fig4: $(STAMP) $(PF_RTN) $(foreach p,$(PF_FIG4_AGENTS),$(RESULTS)/checkpoints/fig4/$(p)/agent.pt)
+train-fig5: $(STAMP) $(PF_RTN) $(foreach d,$(PF_FIG5_AGENTS),$(RESULTS)/checkpoints/fig5/$(d)/agent.pt)
+
+# ---- stage 1 + stage 2 ----------------------------------------------------------------------------
+PF_RECORD_FLAG = $(if $(filter 1 yes true,$(RECORD)),--record)
+
+table2 fig3 fig4 fig5: $(STAMP)
+	$(PF) evaluate $@ --episodes $(EPISODES) --seed $(SEED) --threads $(THREADS) --results $(RESULTS) $(PF_RECORD_FLAG)
+	$(PF) report $@ --results $(RESULTS)
+
+# In this order (later experiments copy the identical evaluations of earlier ones; run it without -j).
+reproduce: $(STAMP) table2 fig3 fig4 fig5
+
+# ---- CI thresholds ---------------------------------------------------------------------------------
+thresholds: $(STAMP)
+	$(PF) thresholds derive --episodes $(N_CI) --results $(RESULTS)
+
+check-thresholds: $(STAMP)
+	$(PF) thresholds check --threads $(THREADS) --results $(RESULTS)

@@ -1,0 +1,169 @@
+"""`python -m paper_figures <command>`: regenerate the paper's Table 2 and Fig. 3-5 (SPEC section 11).
+
+    evaluate EXPERIMENT|all [--episodes N] [--seed S] [--record]   stage 1: results/<exp>/episodes/*.csv
+    report EXPERIMENT|all                                           stage 2: summary.csv, <exp>.md, figures
+    thresholds derive [--episodes n_ci]                             results/thresholds.csv
+    thresholds check [--episodes n_ci] [--policies ...] [--policy P --judge-as Q]
+    list                                                            the registry and what exists
+
+Every command takes --results DIR (default ./results) and --registry FILE (default
+<results>/experiments.json, else the repository's results/experiments.json).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .experiments import DEFAULT_RESULTS, DEFAULT_THREADS, RegistryError, load_registry, run_stage1, select_experiments
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--results", default=str(DEFAULT_RESULTS), help="results folder (default ./results)")
+    p.add_argument("--registry", default=None, help="experiment registry (default <results>/experiments.json, "
+                                                     "else the repository's)")
+
+
+def _parser() -> argparse.ArgumentParser:
+    from benchmark.registry import POLICY_NAMES
+    p = argparse.ArgumentParser(prog="python -m paper_figures", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="command", required=True)
+
+    ev = sub.add_parser("evaluate", help="stage 1: per-episode CSVs of every entry")
+    ev.add_argument("experiments", nargs="+", metavar="EXPERIMENT", help="table2, fig3, fig4, fig5 or all")
+    ev.add_argument("--episodes", type=int, default=None, help="episodes per UAV count (default: the registry's, 100)")
+    ev.add_argument("--seed", type=int, default=None, help="episode stream seed (default: the registry's, 0)")
+    ev.add_argument("--uavs", type=int, nargs="+", default=None, help="UAV counts (default 2 3 4 5 6)")
+    ev.add_argument("--record", action="store_true", help="also write MCAP recordings to results/<exp>/recordings/")
+    ev.add_argument("--policies", nargs="+", default=None, choices=POLICY_NAMES, help="only entries of these policies")
+    ev.add_argument("--entries", nargs="+", default=None, help="only these entries (of a single experiment)")
+    ev.add_argument("--device", default="auto", help="torch device of the RTN (auto, cpu, cuda)")
+    ev.add_argument("--batch-size", type=int, default=256, help="episodes run together")
+    ev.add_argument("--threads", type=int, default=DEFAULT_THREADS,
+                    help=f"torch threads of the RTN (default {DEFAULT_THREADS}; 0 = torch's default)")
+    ev.add_argument("--no-reuse", action="store_true",
+                    help="re-evaluate even when an identical evaluation is already on disk")
+    ev.add_argument("--progress", action="store_true", help="progress bars")
+    _common(ev)
+
+    rp = sub.add_parser("report", help="stage 2: summary.csv, markdown table and figures")
+    rp.add_argument("experiments", nargs="+", metavar="EXPERIMENT", help="table2, fig3, fig4, fig5 or all")
+    rp.add_argument("--figures", default=None,
+                    help="figure folder (default paper_figures/ with the default --results, else <results>/figures)")
+    rp.add_argument("--no-figures", action="store_true", help="tables only")
+    _common(rp)
+
+    th = sub.add_parser("thresholds", help="CI thresholds: derive from the full evaluation, or check against them")
+    tsub = th.add_subparsers(dest="action", required=True)
+    de = tsub.add_parser("derive", help="write results/thresholds.csv from results/<exp>/summary.csv")
+    de.add_argument("--episodes", type=int, default=None, help="n_ci: episodes per UAV count of the check (default 10)")
+    de.add_argument("--seed", type=int, default=None, help="seed of the check (default: the evaluation's)")
+    de.add_argument("--policies", nargs="+", default=None, choices=POLICY_NAMES,
+                    help="policies that get thresholds (default rtn half_energy_return frontier)")
+    de.add_argument("--experiments", nargs="+", default=None, help="default all")
+    de.add_argument("--out", default=None, help="default <results>/thresholds.csv")
+    _common(de)
+    ck = tsub.add_parser("check", help="evaluate the shipped checkpoints and the frontier baseline; exit 1 on a shortfall")
+    ck.add_argument("--episodes", type=int, default=None, help="n_ci (default: the thresholds file's)")
+    ck.add_argument("--seed", type=int, default=None, help="default: the thresholds file's")
+    ck.add_argument("--policies", nargs="+", default=None, choices=POLICY_NAMES, help="only rows of these policies")
+    ck.add_argument("--policy", default=None, choices=POLICY_NAMES, help="run this policy in place of --judge-as")
+    ck.add_argument("--judge-as", default=None, choices=POLICY_NAMES,
+                    help="judge --policy against this policy's thresholds (e.g. --policy random --judge-as frontier)")
+    ck.add_argument("--thresholds", default=None, help="default <results>/thresholds.csv")
+    ck.add_argument("--device", default="cpu", help="torch device of the RTN (default cpu)")
+    ck.add_argument("--threads", type=int, default=DEFAULT_THREADS,
+                    help=f"torch threads of the RTN (default {DEFAULT_THREADS}; 0 = torch's default)")
+    ck.add_argument("--out", default=None, help="also write the check table as CSV here")
+    ck.add_argument("--progress", action="store_true")
+    _common(ck)
+
+    ls = sub.add_parser("list", help="the registry: entries, checkpoints and what exists")
+    ls.add_argument("--json", action="store_true")
+    _common(ls)
+    return p
+
+
+def _figures_dir(args) -> Path | None:
+    if args.figures is not None:
+        return Path(args.figures)
+    if Path(args.results).resolve() == DEFAULT_RESULTS.resolve():
+        return None  # paper_figures/
+    return Path(args.results) / "figures"
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(sys.argv[1:] if argv is None else argv)
+    try:
+        if args.command == "thresholds":
+            from . import thresholds as th
+            if args.action == "derive":
+                out, rows = th.derive(args.results, n_ci=th.DEFAULT_N_CI if args.episodes is None else args.episodes,
+                                      seed=args.seed, policies=tuple(args.policies or th.DEFAULT_POLICIES),
+                                      experiments=args.experiments, registry=args.registry, out=args.out)
+                print(f"wrote {out} ({len(rows)} thresholds)")
+                return 0
+            code, _ = th.check(args.results, thresholds=args.thresholds, n_ci=args.episodes, seed=args.seed,
+                               policies=args.policies, judge_as=args.judge_as, policy=args.policy,
+                               registry=args.registry, device=args.device, out=args.out, progress=args.progress,
+                               threads=args.threads)
+            return code
+        registry = load_registry(args.registry, args.results)
+        if args.command == "list":
+            return _list(registry, args)
+        experiments = select_experiments(registry, args.experiments)
+        if args.command == "evaluate":
+            if args.entries and len(experiments) != 1:
+                raise RegistryError("--entries needs exactly one experiment")
+            if args.episodes is not None and args.episodes <= 0:
+                raise RegistryError(f"--episodes={args.episodes} must be > 0")
+            failed = 0
+            for exp in experiments:
+                rep = run_stage1(exp, args.results, episodes=args.episodes, seed=args.seed, uavs=args.uavs,
+                                 record=args.record, policies=args.policies, entries=args.entries, device=args.device,
+                                 batch_size=args.batch_size, reuse=not args.no_reuse, progress=args.progress,
+                                 threads=args.threads)
+                secs = rep["seconds"]
+                print(f"{exp.name}: evaluated {len(rep['evaluated'])}, reused {len(rep['reused'])}, "
+                      f"missing {len(rep['missing'])} ({', '.join(rep['missing']) or '-'}), failed "
+                      f"{len(rep['failed'])}; {secs['total']:.1f} s")
+                failed += len(rep["failed"])
+            return 1 if failed else 0
+        from .tables import report
+        for exp in experiments:
+            for path in report(exp, args.results, _figures_dir(args), figures=not args.no_figures):
+                print(f"wrote {path}")
+        return 0
+    except (RegistryError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+
+
+def _list(registry, args) -> int:
+    from .experiments import episodes_csv
+    out = {}
+    for exp in registry.values():
+        out[exp.name] = []
+        for e in exp.entries:
+            ckpt = e.checkpoint_path(args.results)
+            out[exp.name].append({"entry": e.name, "policy": e.policy, "penalty": e.penalty,
+                                  "difficulty": list(e.difficulty), "checkpoint": e.checkpoint or "",
+                                  "checkpoint_exists": bool(ckpt and ckpt.is_file()),
+                                  "evaluated": episodes_csv(args.results, exp.name, e.name).is_file()})
+    if args.json:
+        print(json.dumps(out, indent=2))
+        return 0
+    for name, entries in out.items():
+        print(f"{name}:")
+        for e in entries:
+            ck = "" if not e["checkpoint"] else (f"  {e['checkpoint']}" + ("" if e["checkpoint_exists"] else
+                                                                           " (not trained yet)"))
+            print(f"  {e['entry']:<24} {e['policy']:<19} {e['penalty']:<14} [{e['difficulty'][0]},"
+                  f"{e['difficulty'][1]}]  {'evaluated' if e['evaluated'] else '-':<9}{ck}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,514 @@
+"""The experiment registry (results/experiments.json) and stage 1: per-episode evaluation of every entry.
+
+An experiment (table2, fig3, fig4, fig5) is a list of entries; an entry is one policy (an RTN
+checkpoint, half-energy return around one, or a baseline) at one penalty and difficulty, evaluated for
+every UAV count of the experiment on the same seeded episodes (`benchmark.evaluate.evaluate`).
+
+Stage 1 writes, under the results folder (default ./results, `--results DIR`):
+
+    <experiment>/episodes/<entry>.csv        per-episode table (benchmark.evaluate.COLUMNS)
+    <experiment>/episodes/<entry>.meta.json  what was evaluated (policy, checkpoint + sha256, seed, ...)
+    <experiment>/missing.json                entries that could not be evaluated (no checkpoint yet)
+    <experiment>/recordings/<entry>_uavs<n>.mcap   with --record
+
+An RTN entry whose checkpoint file does not exist is skipped and listed in missing.json ("not trained
+yet"); one whose checkpoint holds another agent (variant, training penalty or difficulty differ from
+the registry's) is listed as "wrong checkpoint". Neither is ever replaced by anything else.
+
+An evaluation identical to one already on disk (`evaluation_key`: same policy, expected variant,
+checkpoint bytes, penalty, difficulty, world, seed, episode count and UAV counts; e.g. the frontier
+baseline of table2 and fig3, or table2's RTN-Explorer and fig3's) is copied instead of recomputed, and
+an entry whose own table already has its key is kept; --no-reuse or --record re-evaluates.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT_RESULTS = Path("results")
+REGISTRY_NAME = "experiments.json"
+BASELINES = ("frontier", "random")
+CHECKPOINT_POLICIES = ("rtn", "half_energy_return")
+METRICS = ("exploration_rate", "return_rate")
+"""Metric names of summary.csv / thresholds.csv (the names of results/paper/reported.csv)."""
+METRIC_ALIASES = {"exploration": "exploration_rate", "return": "return_rate",
+                  "exploration_rate": "exploration_rate", "return_rate": "return_rate"}
+
+
+def log(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+# ------------------------------------------------------------------------------------------------
+# Paths
+
+
+def resolve(path: str | os.PathLike, results: str | os.PathLike) -> Path:
+    """A registry path: `results/...` is taken relative to the results folder, anything else as given."""
+    text = str(path).replace("\\", "/")
+    if text == "results" or text.startswith("results/"):
+        return Path(results) / text[len("results/"):] if text != "results" else Path(results)
+    return Path(path)
+
+
+def registry_path(results=DEFAULT_RESULTS, explicit=None) -> Path:
+    """--registry, else <results>/experiments.json, else the repository's results/experiments.json."""
+    if explicit is not None:
+        return Path(explicit)
+    own = Path(results) / REGISTRY_NAME
+    return own if own.is_file() else REPO / "results" / REGISTRY_NAME
+
+
+def reported_path(results=DEFAULT_RESULTS) -> Path:
+    """<results>/paper/reported.csv, else the repository's copy (the paper's numbers)."""
+    own = Path(results) / "paper" / "reported.csv"
+    return own if own.is_file() else REPO / "results" / "paper" / "reported.csv"
+
+
+def file_sha256(path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", newline="") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_copy(src: Path, dst: Path) -> None:
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{dst.name}.", suffix=".tmp", dir=dst.parent)
+    os.close(fd)
+    try:
+        shutil.copyfile(src, tmp)
+        os.replace(tmp, dst)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def dumps(obj) -> str:
+    """Canonical JSON text (sorted keys, 2-space indent, trailing newline)."""
+    return json.dumps(obj, indent=2, sort_keys=True) + "\n"
+
+
+# ------------------------------------------------------------------------------------------------
+# Registry
+
+
+@dataclass(frozen=True)
+class Entry:
+    experiment: str
+    name: str
+    label: str
+    policy: str
+    penalty: str
+    difficulty: tuple[int, int]
+    variant: str = ""
+    inner: str | None = None
+    checkpoint: str | None = None
+    paper: str | None = None
+    train: dict | None = None
+    train_target: str | None = None
+
+    @property
+    def is_baseline(self) -> bool:
+        return self.policy in BASELINES
+
+    @property
+    def needs_checkpoint(self) -> bool:
+        return self.policy == "rtn" or (self.policy == "half_energy_return" and (self.inner or "rtn") == "rtn")
+
+    @property
+    def difficulty_text(self) -> str:
+        return f"{self.difficulty[0]},{self.difficulty[1]}"
+
+    def checkpoint_path(self, results) -> Path | None:
+        return resolve(self.checkpoint, results) if self.checkpoint else None
+
+    def train_hint(self) -> str:
+        return f"make {self.train_target}" if self.train_target else "the trainer (python -m benchmark train)"
+
+
+@dataclass(frozen=True)
+class Experiment:
+    name: str
+    title: str
+    source: str
+    metrics: tuple[str, ...]
+    entries: tuple[Entry, ...]
+    claims: tuple[dict, ...] = ()
+    uavs: tuple[int, ...] = (2, 3, 4, 5, 6)
+    world: str = "paper"
+    seed: int = 0
+    episodes: int = 100
+    figure: str = ""
+    paper_episodes: int | None = None
+
+    def entry(self, name: str) -> Entry:
+        for e in self.entries:
+            if e.name == name:
+                return e
+        raise KeyError(f"experiment {self.name!r} has no entry {name!r}; entries: "
+                       f"{', '.join(e.name for e in self.entries)}")
+
+    def entry_names(self) -> list[str]:
+        return [e.name for e in self.entries]
+
+
+class RegistryError(ValueError):
+    pass
+
+
+def _entry(exp: str, raw: dict) -> Entry:
+    from benchmark.env import PENALTIES
+    from benchmark.env.config import check_difficulty
+    from benchmark.registry import POLICY_NAMES
+    where = f"experiment {exp!r} entry {raw.get('name')!r}"
+    for key in ("name", "policy", "penalty", "difficulty"):
+        if key not in raw:
+            raise RegistryError(f"{where}: missing key {key!r}")
+    name = str(raw["name"])
+    if not name or any(c in name for c in "/\\ ") or name.startswith("."):
+        raise RegistryError(f"{where}: the name must be usable as a file name")
+    if raw["policy"] not in POLICY_NAMES:
+        raise RegistryError(f"{where}: policy {raw['policy']!r}; allowed: {', '.join(POLICY_NAMES)}")
+    if raw["penalty"] not in PENALTIES:
+        raise RegistryError(f"{where}: penalty {raw['penalty']!r}; allowed: {', '.join(PENALTIES)}")
+    try:
+        difficulty = check_difficulty(raw["difficulty"])
+    except ValueError as err:
+        raise RegistryError(f"{where}: {err}") from None
+    entry = Entry(experiment=exp, name=name, label=str(raw.get("label", name)), policy=raw["policy"],
+                  penalty=raw["penalty"], difficulty=difficulty, variant=str(raw.get("variant", "") or ""),
+                  inner=raw.get("inner"), checkpoint=raw.get("checkpoint"), paper=raw.get("paper"),
+                  train=raw.get("train"), train_target=raw.get("train_target"))
+    if entry.needs_checkpoint and not entry.checkpoint:
+        raise RegistryError(f"{where}: policy {entry.policy!r} needs a 'checkpoint' path")
+    return entry
+
+
+def load_registry(path=None, results=DEFAULT_RESULTS) -> dict[str, Experiment]:
+    """Experiments of the registry file (see registry_path), in file order."""
+    path = registry_path(results, path)
+    try:
+        raw = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise RegistryError(f"no experiment registry at {path}") from None
+    except ValueError as err:
+        raise RegistryError(f"experiment registry {path} is not valid JSON: {err}") from None
+    defaults = raw.get("defaults", {})
+    out = {}
+    for name, spec in raw.get("experiments", {}).items():
+        entries = tuple(_entry(name, e) for e in spec.get("entries", []))
+        names = [e.name for e in entries]
+        if len(set(names)) != len(names):
+            raise RegistryError(f"experiment {name!r}: entry names must be unique; got {names}")
+        policies = {e.policy for e in entries}
+        if not set(BASELINES) <= policies:
+            raise RegistryError(f"experiment {name!r} must evaluate the baselines {', '.join(BASELINES)}")
+        metrics = tuple(METRIC_ALIASES[m] for m in spec.get("metrics", ["exploration", "return"]))
+        claims = tuple(spec.get("claims", []))
+        for c in claims:
+            for key in ("a", "b") if c.get("kind") == "gap" else ("a",):
+                if c.get(key) not in names:
+                    raise RegistryError(f"experiment {name!r} claim {c.get('id')!r}: {key}={c.get(key)!r} "
+                                        "is not an entry")
+        out[name] = Experiment(name=name, title=str(spec.get("title", name)), source=str(spec.get("source", name)),
+                               metrics=metrics, entries=entries, claims=claims,
+                               uavs=tuple(int(n) for n in spec.get("uavs", defaults.get("uavs", (2, 3, 4, 5, 6)))),
+                               world=str(spec.get("world", defaults.get("world", "paper"))),
+                               seed=int(spec.get("seed", defaults.get("seed", 0))),
+                               episodes=int(spec.get("episodes", defaults.get("episodes", 100))),
+                               figure=str(spec.get("figure", name)),
+                               paper_episodes=spec.get("paper_episodes"))
+    return out
+
+
+def select_experiments(registry: dict[str, Experiment], names) -> list[Experiment]:
+    names = list(names) if names else ["all"]
+    if "all" in names:
+        return list(registry.values())
+    bad = [n for n in names if n not in registry]
+    if bad:
+        raise RegistryError(f"unknown experiment(s) {', '.join(bad)}; allowed values: all, {', '.join(registry)}")
+    return [registry[n] for n in names]
+
+
+# ------------------------------------------------------------------------------------------------
+# Files of an experiment
+
+
+def episodes_dir(results, experiment: str) -> Path:
+    return Path(results) / experiment / "episodes"
+
+
+def episodes_csv(results, experiment: str, entry: str) -> Path:
+    return episodes_dir(results, experiment) / f"{entry}.csv"
+
+
+def meta_path(results, experiment: str, entry: str) -> Path:
+    return episodes_dir(results, experiment) / f"{entry}.meta.json"
+
+
+def missing_path(results, experiment: str) -> Path:
+    return Path(results) / experiment / "missing.json"
+
+
+def read_missing(results, experiment: str) -> dict[str, dict]:
+    path = missing_path(results, experiment)
+    if not path.is_file():
+        return {}
+    try:
+        return {m["entry"]: m for m in json.loads(path.read_text()).get("missing", [])}
+    except (ValueError, KeyError, TypeError):
+        return {}
+
+
+def write_missing(results, experiment: str, missing: dict[str, dict], order: list[str]) -> Path:
+    rank = {n: i for i, n in enumerate(order)}
+    rows = sorted(missing.values(), key=lambda m: (rank.get(m["entry"], len(rank)), m["entry"]))
+    path = missing_path(results, experiment)
+    atomic_write_text(path, dumps({"experiment": experiment, "missing": rows}))
+    return path
+
+
+def run_record(checkpoint: Path | None) -> dict:
+    """Training facts of a checkpoint from the run record next to it (run.json, else config.json):
+    preset, budget (total gradient steps), gradient steps done, where it came from. {} if none."""
+    if checkpoint is None:
+        return {}
+    for name in ("run.json", "config.json"):
+        path = checkpoint.parent / name
+        if not path.is_file():
+            continue
+        try:
+            raw = json.loads(path.read_text())
+        except ValueError:
+            return {"record": str(path), "error": "not valid JSON"}
+        scopes = [raw] + [raw[k] for k in ("train", "config", "run") if isinstance(raw.get(k), dict)]
+
+        def find(*keys):
+            for scope in scopes:
+                for k in keys:
+                    if scope.get(k) not in (None, ""):
+                        return scope[k]
+            return None
+
+        out = {"record": path.name, "preset": find("preset"),
+               "budget": find("total_gradient_steps", "budget", "gradient_step_budget"),
+               "gradient_steps": find("gradient_steps", "grad_steps", "gradient_steps_done")}
+        counters = raw.get("counters")
+        if out["gradient_steps"] is None and isinstance(counters, dict):
+            out["gradient_steps"] = counters.get("grad_steps")
+        return {k: v for k, v in out.items() if v is not None}
+    return {}
+
+
+# ------------------------------------------------------------------------------------------------
+# Stage 1
+
+
+def evaluation_key(entry: Entry, results, *, world: str, seed: int, episodes: int, uavs) -> dict:
+    """What determines an entry's per-episode table (two equal keys give equal tables)."""
+    ckpt = entry.checkpoint_path(results)
+    # variant: the agent the registry expects (a copy must have passed the same checkpoint check)
+    return {"policy": entry.policy, "inner": entry.inner if entry.policy == "half_energy_return" else None,
+            "variant": entry.variant if entry.needs_checkpoint else "",
+            "checkpoint_sha256": file_sha256(ckpt) if entry.needs_checkpoint and ckpt and ckpt.is_file() else "",
+            "penalty": entry.penalty, "difficulty": list(entry.difficulty), "world": world, "seed": int(seed),
+            "episodes": int(episodes), "uavs": [int(n) for n in uavs]}
+
+
+def read_meta(path: Path) -> dict:
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def _same_key(meta: Path, key: dict) -> bool:
+    return read_meta(meta).get("key") == key
+
+
+def _find_reusable(results, key: dict, skip: Path) -> Path | None:
+    root = Path(results)
+    if not root.is_dir():
+        return None
+    for meta in sorted(root.glob("*/episodes/*.meta.json")):
+        if meta == skip:
+            continue
+        if _same_key(meta, key):
+            csv = meta.with_name(meta.name[:-len(".meta.json")] + ".csv")
+            if csv.is_file():
+                return csv
+    return None
+
+
+def _check_trained_for(entry: Entry, info: dict) -> str | None:
+    """A reason why a loaded checkpoint is not the entry's agent (variant, penalty, difficulty), or None."""
+    if entry.policy == "half_energy_return":
+        info = info.get("inner", {}) or {}
+    problems = []
+    if entry.variant and info.get("variant") and info["variant"] != entry.variant:
+        problems.append(f"variant {info['variant']!r} (registry: {entry.variant!r})")
+    if info.get("penalty") and info["penalty"] != entry.penalty:
+        problems.append(f"trained with penalty {info['penalty']!r} (registry: {entry.penalty!r})")
+    d = info.get("difficulty")
+    if d and tuple(int(v) for v in d) != entry.difficulty:
+        problems.append(f"trained at difficulty {list(d)} (registry: {list(entry.difficulty)})")
+    return "; ".join(problems) or None
+
+
+DEFAULT_THREADS = 1
+"""torch intra-op threads of the RTN during evaluation. 1 is the fastest on the shared 2-core machine:
+with another process busy on both cores, `evaluate` ran 8,100 agent-steps/s with 1 thread against
+3,500 with 2 (and one small-batch act() took 3.5 ms against 340 ms). 0 keeps torch's default."""
+
+
+def set_torch_threads(threads: int | None) -> None:
+    if threads:
+        import torch
+        torch.set_num_threads(int(threads))
+
+
+def evaluate_entry(entry: Entry, results, *, world: str, seed: int, episodes: int, uavs, record: bool = False,
+                   device: str = "auto", batch_size: int = 256, progress: bool = False,
+                   threads: int | None = DEFAULT_THREADS):
+    """Per-episode DataFrame of one entry (checkpoint must exist); raises ValueError on a wrong checkpoint."""
+    from benchmark.env import world_preset
+    if entry.needs_checkpoint:
+        set_torch_threads(threads)
+    from benchmark.evaluate import evaluate
+    from benchmark.registry import make_policy
+    config = world_preset(world, entry.penalty)
+    ckpt = entry.checkpoint_path(results) if entry.needs_checkpoint else None
+    policy = make_policy(entry.policy, checkpoint=str(ckpt) if ckpt else None, device=device, world_config=config,
+                         seed=seed, inner=entry.inner or "rtn")
+    problem = _check_trained_for(entry, policy.describe()) if entry.needs_checkpoint else None
+    if problem:
+        raise ValueError(f"checkpoint {ckpt} is not this entry's agent: {problem}")
+    recorder = None
+    if record:
+        from benchmark.recording import Recorder
+        rec_dir = Path(results) / entry.experiment / "recordings"
+        rec_dir.mkdir(parents=True, exist_ok=True)
+
+        def recorder(n, metadata, _name=entry.name):
+            return Recorder(rec_dir / f"{_name}_uavs{n}.mcap", {**metadata, "experiment": entry.experiment,
+                                                                 "entry": _name})
+    df = evaluate(policy, uavs=uavs, episodes=episodes, seed=seed, difficulty=entry.difficulty, world=world,
+                  penalty=entry.penalty, batch_size=batch_size, recorder=recorder, progress=progress)
+    df.attrs["policy_info"] = policy_facts(policy.describe())
+    return df
+
+
+def policy_facts(info: dict) -> dict:
+    """The training facts a policy reports about itself (RTN: preset, gradient steps, ...), JSON-safe."""
+    if info.get("name") == "half_energy_return" and isinstance(info.get("inner"), dict):
+        info = info["inner"]
+    keep = ("name", "variant", "penalty", "difficulty", "world", "preset", "gradient_steps", "checkpoint_sha256")
+    out = {}
+    for k in keep:
+        v = info.get(k)
+        if v in (None, "", []):
+            continue
+        out[k] = list(v) if isinstance(v, tuple) else v
+    return json.loads(json.dumps(out, default=str))
+
+
+def run_stage1(experiment: Experiment, results=DEFAULT_RESULTS, *, episodes: int | None = None,
+               seed: int | None = None, uavs=None, record: bool = False, policies=None, entries=None,
+               device: str = "auto", batch_size: int = 256, reuse: bool = True, progress: bool = False,
+               threads: int | None = DEFAULT_THREADS) -> dict:
+    """Evaluate the selected entries of `experiment`; returns {"evaluated": [...], "reused": [...],
+    "missing": [...], "failed": [...], "seconds": {entry: wall s}}."""
+    results = Path(results)
+    episodes = int(experiment.episodes if episodes is None else episodes)
+    seed = int(experiment.seed if seed is None else seed)
+    uavs = tuple(int(n) for n in (experiment.uavs if uavs is None else uavs))
+    chosen = [e for e in experiment.entries
+              if (not policies or e.policy in policies) and (not entries or e.name in entries)]
+    if entries:
+        unknown = sorted(set(entries) - set(experiment.entry_names()))
+        if unknown:
+            raise RegistryError(f"experiment {experiment.name!r} has no entries {', '.join(unknown)}")
+    missing = read_missing(results, experiment.name)
+    report = {"evaluated": [], "reused": [], "missing": [], "failed": [], "seconds": {}}
+    out_dir = episodes_dir(results, experiment.name)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t_all = time.perf_counter()
+    for entry in chosen:
+        csv_path = episodes_csv(results, experiment.name, entry.name)
+        meta_file = meta_path(results, experiment.name, entry.name)
+        ckpt = entry.checkpoint_path(results) if entry.needs_checkpoint else None
+        if entry.needs_checkpoint and not (ckpt and ckpt.is_file()):
+            log(f"[{experiment.name}] SKIP {entry.name}: no checkpoint at {ckpt}; train it with {entry.train_hint()}")
+            missing[entry.name] = {"entry": entry.name, "reason": "not trained yet", "checkpoint": entry.checkpoint,
+                                   "train": entry.train_hint()}
+            report["missing"].append(entry.name)
+            continue
+        key = evaluation_key(entry, results, world=experiment.world, seed=seed, episodes=episodes, uavs=uavs)
+        t0 = time.perf_counter()
+        source = None
+        if reuse and not record and csv_path.is_file() and _same_key(meta_file, key):
+            report["reused"].append(entry.name)
+            report["seconds"][entry.name] = 0.0
+            missing.pop(entry.name, None)
+            log(f"[{experiment.name}] up to date: {entry.name} ({csv_path}; --no-reuse re-evaluates)")
+            continue
+        if reuse and not record:
+            source = _find_reusable(results, key, meta_file)
+        if source is not None:
+            atomic_copy(source, csv_path)
+            how = f"copied (identical evaluation {source})"
+            report["reused"].append(entry.name)
+        else:
+            log(f"[{experiment.name}] evaluate {entry.name} ({entry.policy}, penalty {entry.penalty}, difficulty "
+                f"[{entry.difficulty_text}], {episodes} episodes x UAVs {list(uavs)}, seed {seed})")
+            try:
+                df = evaluate_entry(entry, results, world=experiment.world, seed=seed, episodes=episodes, uavs=uavs,
+                                    record=record, device=device, batch_size=batch_size, progress=progress,
+                                    threads=threads)
+            except (ValueError, RuntimeError, OSError, ImportError) as err:
+                log(f"[{experiment.name}] FAILED {entry.name}: {err}")
+                missing[entry.name] = {"entry": entry.name, "reason": "wrong checkpoint", "error": str(err),
+                                       "checkpoint": entry.checkpoint, "train": entry.train_hint()}
+                report["failed"].append(entry.name)
+                continue
+            atomic_write_text(csv_path, df.to_csv(index=False))
+            how = "evaluated"
+            report["evaluated"].append(entry.name)
+        wall = time.perf_counter() - t0
+        report["seconds"][entry.name] = wall
+        if source is not None:
+            facts = read_meta(source.with_name(source.name[:-len(".csv")] + ".meta.json")).get("policy_info", {})
+        else:
+            facts = df.attrs.get("policy_info", {})
+        atomic_write_text(meta_file, dumps({"experiment": experiment.name, "entry": entry.name, "key": key,
+                                            "checkpoint": entry.checkpoint or "", "policy_info": facts,
+                                            "reused_from": source.relative_to(results).as_posix()
+                                            if source is not None else ""}))
+        missing.pop(entry.name, None)
+        log(f"[{experiment.name}] {entry.name}: {how} -> {csv_path} ({wall:.1f} s)")
+    write_missing(results, experiment.name, missing, experiment.entry_names())
+    report["seconds"]["total"] = time.perf_counter() - t_all
+    return report

@@ -1,0 +1,264 @@
+"""CI thresholds: derive them from the full evaluation summaries, check shipped agents against them.
+
+Rule (every rate in percent; n_ci = episodes per UAV count of the check, default 10):
+
+    exploration:  threshold = lo95_full - 1.96 * sd / sqrt(n_ci)
+    return:       threshold = lo95_full - (p - wilson_lo(p, n_ci * launches_per_episode))
+
+lo95_full is the lower end of the full evaluation's 95 % interval (bootstrap for exploration, Wilson for
+the pooled return rate), sd the per-episode standard deviation of the exploration rate in the full
+evaluation, p its pooled return rate, wilson_lo(p, n) the lower end of the 95 % Wilson interval of a
+rate p observed on n UAV launches: the margin is what a mean of the smaller check sample may fall
+below the population value by chance (one-sided, about 2.5 %). Thresholds are floored to 0.01
+points and clipped at 0. The check set is episodes 0..n_ci-1 of the evaluation seed, i.e. the first
+episodes of the full evaluation: the unchanged policy gives exactly those episodes' numbers, so
+`derive` also computes them (check_set_value) and, where a row's own check set would fall below the
+rule's threshold, lowers that threshold to it (said in that row's `rule`). The check is then
+deterministic for a given checkpoint (up to floating-point differences across machines).
+
+`check` evaluates every (experiment, entry) that has thresholds and whose checkpoint exists (the
+frontier baseline always), each distinct evaluation once, and exits 1 with a table of the rows that
+fell short. `--policy random --judge-as frontier` runs `random` in place of every `frontier` row (the
+test that a degraded policy fails).
+"""
+from __future__ import annotations
+
+import csv
+import io
+import math
+import sys
+from pathlib import Path
+
+import pandas as pd
+
+from .experiments import (DEFAULT_RESULTS, DEFAULT_THREADS, Entry, atomic_write_text, episodes_csv, evaluate_entry, file_sha256,
+                          load_registry, log, select_experiments)
+from .tables import OK, read_summary
+
+Z = 1.959963984540054  # two-sided 95 % normal quantile
+DEFAULT_N_CI = 10
+DEFAULT_POLICIES = ("rtn", "half_energy_return", "frontier")
+THRESHOLD_COLUMNS = ("experiment", "policy", "entry", "uavs", "metric", "threshold", "derived_from", "margin",
+                     "rule", "n_ci", "seed", "penalty", "difficulty", "checkpoint", "checkpoint_sha256",
+                     "full_value", "full_ci_lo", "check_set_value")
+CHECK_COLUMNS = ("experiment", "entry", "judged_as", "evaluated", "uavs", "metric", "value", "threshold",
+                 "shortfall", "status")
+TOLERANCE = 1e-6
+
+
+def thresholds_path(results=DEFAULT_RESULTS) -> Path:
+    return Path(results) / "thresholds.csv"
+
+
+def wilson_lower(p: float, n: float, z: float = Z) -> float:
+    """Lower end of the Wilson score interval of a rate p seen on n trials (n may be fractional)."""
+    if n <= 0:
+        return 0.0
+    denom = 1 + z * z / n
+    centre = p + z * z / (2 * n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return max(0.0, (centre - half) / denom)
+
+
+def _floor2(v: float) -> float:
+    return math.floor(v * 100 + 1e-9) / 100
+
+
+def _check_set_value(results, experiment: str, entry: str, uavs: int, metric: str, n_ci: int, seed: int):
+    """This row's value on episodes 0..n_ci-1 of `seed` from the stage-1 table, if it holds them."""
+    path = episodes_csv(results, experiment, entry)
+    if not path.is_file():
+        return None
+    df = pd.read_csv(path, usecols=["uavs", "seed", "episode", "exploration_rate", "returned", "launched"])
+    part = df[(df["uavs"] == uavs) & (df["seed"] == seed) & (df["episode"] < n_ci)]
+    if len(part) != n_ci:
+        return None
+    if metric == "exploration_rate":
+        return 100 * float(part["exploration_rate"].mean())
+    launched = int(part["launched"].sum())
+    return 100 * int(part["returned"].sum()) / launched if launched else None
+
+
+def derive(results=DEFAULT_RESULTS, *, n_ci: int = DEFAULT_N_CI, seed: int | None = None, policies=DEFAULT_POLICIES,
+           experiments=None, registry=None, out=None) -> tuple[Path, list[dict]]:
+    results = Path(results)
+    if int(n_ci) <= 0:
+        raise ValueError(f"--episodes={n_ci} must be > 0")
+    reg = load_registry(registry, results)
+    rows = []
+    for exp in select_experiments(reg, experiments):
+        path = results / exp.name / "summary.csv"
+        if not path.is_file():
+            log(f"[thresholds] no {path}; run `make {exp.name}` first (skipped)")
+            continue
+        summary = read_summary(path)
+        exp_seed = exp.seed if seed is None else int(seed)
+        for r in summary.itertuples():
+            if r.status != OK or pd.isna(r.value) or r.policy not in policies:
+                continue
+            n = int(r.n)
+            if r.metric == "exploration_rate":
+                margin = Z * float(r.sd) / math.sqrt(n_ci)
+                rule = (f"lo95 of the full evaluation (bootstrap, N={n}) - 1.96*sd/sqrt(n_ci); sd={float(r.sd):.4f} "
+                        f"points per episode, n_ci={n_ci}")
+            else:
+                p = float(r.value) / 100
+                per_episode = float(r.trials) / n
+                trials = n_ci * per_episode
+                margin = 100 * (p - wilson_lower(p, trials))
+                rule = (f"lo95 of the full evaluation (Wilson, N={n} episodes, {int(r.trials)} launches) - "
+                        f"(p - wilson_lo95(p, n_ci*launches/episode)); p={p:.6f}, n={trials:g} launches")
+            threshold = max(0.0, _floor2(float(r.ci_lo) - margin))
+            own = _check_set_value(results, exp.name, r.entry, int(r.uavs), r.metric, n_ci, exp_seed)
+            if own is not None and own + TOLERANCE < threshold:
+                threshold = max(0.0, _floor2(own))
+                rule += f"; lowered to the check set's own value {own:.4f} (the rule gave more)"
+            rows.append({"experiment": exp.name, "policy": r.policy, "entry": r.entry, "uavs": int(r.uavs),
+                         "metric": r.metric, "threshold": threshold,
+                         "derived_from": f"results/{exp.name}/summary.csv (N={n})", "margin": margin, "rule": rule,
+                         "n_ci": int(n_ci), "seed": exp_seed, "penalty": r.penalty, "difficulty": r.difficulty,
+                         "checkpoint": r.checkpoint if isinstance(r.checkpoint, str) else "",
+                         "checkpoint_sha256": r.checkpoint_sha256 if isinstance(r.checkpoint_sha256, str) else "",
+                         "full_value": float(r.value), "full_ci_lo": float(r.ci_lo), "check_set_value": own})
+    out = Path(out) if out is not None else thresholds_path(results)
+    atomic_write_text(out, _csv_text(rows, THRESHOLD_COLUMNS))
+    return out, rows
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return "" if math.isnan(v) else f"{v:.6f}"
+    return str(v)
+
+
+def _csv_text(rows, columns) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(columns)
+    for r in rows:
+        w.writerow([_fmt(r.get(c)) for c in columns])
+    return buf.getvalue()
+
+
+def _table(rows, columns) -> str:
+    if not rows:
+        return "(none)"
+    text = [[str(c) for c in columns]]
+    for r in rows:
+        text.append([f"{r[c]:.2f}" if isinstance(r.get(c), float) else str(r.get(c, "")) for c in columns])
+    widths = [max(len(row[i]) for row in text) for i in range(len(columns))]
+    return "\n".join("  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip() for row in text)
+
+
+def check(results=DEFAULT_RESULTS, *, thresholds=None, n_ci: int | None = None, seed: int | None = None,
+          policies=None, judge_as: str | None = None, policy: str | None = None, registry=None, device: str = "cpu",
+          out=None, progress: bool = False, stream=None, threads: int | None = DEFAULT_THREADS) -> tuple[int, list[dict]]:
+    """(exit code, check rows). Exit 0 when every checked row meets its threshold, 1 when some fell
+    short, 2 when nothing could be checked (no thresholds file, no rows selected, n_ci mismatch)."""
+    stream = stream or sys.stdout
+    results = Path(results)
+    tpath = Path(thresholds) if thresholds is not None else thresholds_path(results)
+    if not tpath.is_file():
+        print(f"no thresholds at {tpath}; run `make thresholds` (python -m paper_figures thresholds derive) "
+              "after the full evaluation", file=stream)
+        return 2, []
+    table = pd.read_csv(tpath, dtype={"difficulty": str, "checkpoint": str, "checkpoint_sha256": str},
+                        keep_default_na=False)
+    if table.empty:
+        print(f"{tpath} holds no thresholds", file=stream)
+        return 2, []
+    file_n = sorted(set(int(v) for v in table["n_ci"]))
+    if n_ci is None:
+        if len(file_n) != 1:
+            print(f"{tpath} mixes n_ci values {file_n}; give --episodes", file=stream)
+            return 2, []
+        n_ci = file_n[0]
+    elif [int(n_ci)] != file_n:
+        print(f"the thresholds in {tpath} were derived for n_ci={file_n} episodes per UAV count; --episodes "
+              f"{n_ci} would need other margins: rerun `python -m paper_figures thresholds derive --episodes {n_ci}`",
+              file=stream)
+        return 2, []
+    if (policy is None) != (judge_as is None):
+        raise ValueError("--policy and --judge-as go together (run --policy in place of the --judge-as rows)")
+    if judge_as is not None:
+        table = table[table["policy"] == judge_as]
+    elif policies:
+        table = table[table["policy"].isin(list(policies))]
+    if table.empty:
+        print(f"no thresholds selected in {tpath} (policies: {judge_as or policies})", file=stream)
+        return 2, []
+    reg = load_registry(registry, results)
+    # one evaluation per distinct (policy, inner, checkpoint, penalty, difficulty, world)
+    jobs: dict[tuple, dict] = {}
+    skipped = []
+    for r in table.itertuples():
+        exp = reg.get(r.experiment)
+        if exp is None:
+            skipped.append((r.experiment, r.entry, "experiment not in the registry"))
+            continue
+        try:
+            entry = exp.entry(r.entry)
+        except KeyError:
+            skipped.append((r.experiment, r.entry, "entry not in the registry"))
+            continue
+        run = entry
+        if policy is not None:
+            run = Entry(experiment=entry.experiment, name=entry.name, label=entry.label, policy=policy,
+                        penalty=entry.penalty, difficulty=entry.difficulty, variant="" if policy in (
+                            "frontier", "random") else entry.variant, inner=entry.inner, checkpoint=entry.checkpoint)
+        ckpt = run.checkpoint_path(results) if run.needs_checkpoint else None
+        if run.needs_checkpoint and not (ckpt and ckpt.is_file()):
+            skipped.append((r.experiment, r.entry, f"no checkpoint at {run.checkpoint}"))
+            continue
+        key = (run.policy, run.inner if run.policy == "half_energy_return" else None, str(ckpt or ""),
+               run.penalty, run.difficulty, exp.world)
+        job = jobs.setdefault(key, {"entry": run, "world": exp.world, "rows": [], "uavs": set()})
+        job["rows"].append(r)
+        job["uavs"].add(int(r.uavs))
+        if run.needs_checkpoint and r.checkpoint_sha256 and file_sha256(ckpt) != r.checkpoint_sha256:
+            log(f"[check] note: {r.experiment}/{r.entry}: thresholds were derived for checkpoint "
+                f"{r.checkpoint_sha256[:12]}, {run.checkpoint} is now {file_sha256(ckpt)[:12]}")
+    seeds = sorted(set(int(v) for v in table["seed"])) if seed is None else [int(seed)]
+    out_rows = []
+    for key, job in jobs.items():
+        entry = job["entry"]
+        for s in seeds:
+            log(f"[check] evaluate {entry.policy} (penalty {entry.penalty}, difficulty [{entry.difficulty_text}]"
+                f"{', ' + entry.checkpoint if entry.needs_checkpoint else ''}) on {n_ci} episodes x UAVs "
+                f"{sorted(job['uavs'])}, seed {s}")
+            df = evaluate_entry(entry, results, world=job["world"], seed=s, episodes=n_ci, uavs=sorted(job["uavs"]),
+                                device=device, progress=progress, threads=threads)
+            for r in job["rows"]:
+                if seed is None and int(r.seed) != s:
+                    continue
+                part = df[df["uavs"] == int(r.uavs)]
+                if r.metric == "exploration_rate":
+                    value = 100 * float(part["exploration_rate"].mean())
+                else:
+                    launched = int(part["launched"].sum())
+                    value = 100 * int(part["returned"].sum()) / launched if launched else float("nan")
+                ok = value + TOLERANCE >= float(r.threshold)
+                out_rows.append({"experiment": r.experiment, "entry": r.entry, "judged_as": r.policy,
+                                 "evaluated": entry.policy, "uavs": int(r.uavs), "metric": r.metric, "value": value,
+                                 "threshold": float(r.threshold), "shortfall": max(0.0, float(r.threshold) - value),
+                                 "status": "ok" if ok else "FAIL"})
+    order = {(e, n): i for i, (e, n) in enumerate((r.experiment, r.entry) for r in table.itertuples())}
+    out_rows.sort(key=lambda r: (order.get((r["experiment"], r["entry"]), 0), r["metric"], r["uavs"]))
+    for exp_name, entry_name, why in skipped:
+        print(f"skipped {exp_name}/{entry_name}: {why}", file=stream)
+    if out is not None:
+        atomic_write_text(Path(out), _csv_text(out_rows, CHECK_COLUMNS))
+    if not out_rows:
+        print("nothing was checked (every selected row was skipped)", file=stream)
+        return 2, out_rows
+    failed = [r for r in out_rows if r["status"] != "ok"]
+    print(_table(out_rows, CHECK_COLUMNS), file=stream)
+    if failed:
+        print(f"\nFAILED: {len(failed)} of {len(out_rows)} (experiment, policy, UAVs, metric) rows fell short of "
+              f"their thresholds ({tpath}):", file=stream)
+        print(_table(failed, CHECK_COLUMNS), file=stream)
+        return 1, out_rows
+    print(f"\nall {len(out_rows)} rows met their thresholds ({tpath}, n_ci={n_ci})", file=stream)
+    return 0, out_rows

@@ -1,0 +1,318 @@
+"""paper_figures: the registry, stage 1 (smoke), stage 2 (summary, markdown, figures), CI thresholds.
+
+Every test writes into tmp_path through --results/--figures; none touches the real results/ or
+paper_figures/*.png.
+"""
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from benchmark.evaluate import COLUMNS
+from benchmark.stats import bootstrap_mean_ci, wilson_ci
+from paper_figures.__main__ import main
+from paper_figures.experiments import REPO, file_sha256, load_registry
+from paper_figures.thresholds import Z, wilson_lower
+
+UAVS = (2, 3, 4, 5, 6)
+RTN = "results/checkpoints/table2/global_local+centering/agent.pt"
+
+
+def synthetic(policy, *, explore, ret, n=20, uavs=UAVS, variant="", penalty="shortest_path", difficulty="1,1",
+              sha="", seed=0, rng_seed=0):
+    """A per-episode table (benchmark.evaluate.COLUMNS) with exploration ~ explore and return ~ ret."""
+    rng = np.random.default_rng(rng_seed)
+    rows = []
+    for k in uavs:
+        for ep in range(n):
+            returned = int(rng.binomial(k, ret))
+            rows.append({"policy": policy, "variant": variant, "penalty": penalty, "difficulty": difficulty,
+                         "world": "paper", "uavs": k, "seed": seed, "episode": ep,
+                         "exploration_rate": float(np.clip(explore + rng.normal(0, 0.03), 0, 1)),
+                         "coverage_all": 0.9, "returned": returned, "launched": k, "crashed": k - returned,
+                         "steps": 400, "safety_interventions": 0, "energy_left_at_landing": 10.0,
+                         "penalty_paid": 0.0, "checkpoint_sha256": sha})
+    return pd.DataFrame(rows)[list(COLUMNS)]
+
+
+def write_episodes(results: Path, experiment: str, entry: str, df: pd.DataFrame) -> Path:
+    path = results / experiment / "episodes" / f"{entry}.csv"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    df.to_csv(path, index=False)
+    return path
+
+
+def fake_checkpoint(results: Path, rel: str, preset="cpu", budget=250_000) -> str:
+    path = results / rel[len("results/"):]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(b"not a real checkpoint: stage 2 only hashes it " + rel.encode())
+    (path.parent / "run.json").write_text(json.dumps({"train": {"preset": preset, "total_gradient_steps": budget}}))
+    return file_sha256(path)
+
+
+def table2_inputs(results: Path) -> dict[str, pd.DataFrame]:
+    sha = fake_checkpoint(results, RTN)
+    frames = {"global_local+centering": synthetic("rtn", explore=0.95, ret=0.9, variant="global_local+centering",
+                                                  sha=sha, rng_seed=1),
+              "frontier": synthetic("frontier", explore=0.99, ret=1.0, rng_seed=2),
+              "random": synthetic("random", explore=0.1, ret=0.8, rng_seed=3)}
+    for name, df in frames.items():
+        write_episodes(results, "table2", name, df)
+    return frames
+
+
+def read_summary(results: Path, experiment: str) -> pd.DataFrame:
+    return pd.read_csv(results / experiment / "summary.csv", dtype={"difficulty": str})
+
+
+# ------------------------------------------------------------------------------------------------
+
+
+def test_registry_matches_the_paper():
+    reg = load_registry()
+    assert list(reg) == ["table2", "fig3", "fig4", "fig5"]
+    t2 = reg["table2"]
+    rtn = [e for e in t2.entries if e.policy == "rtn"]
+    assert [e.variant for e in rtn] == ["none", "global_local", "centering", "global_local+centering"]
+    assert all(e.penalty == "shortest_path" and e.difficulty == (1, 1) and e.paper == e.variant for e in rtn)
+    for exp in reg.values():
+        assert {"frontier", "random"} <= {e.policy for e in exp.entries}, exp.name
+        assert exp.uavs == UAVS
+    # fig3, fig4's shortest path and fig5's [1,1] reuse table2's RTN-Explorer
+    assert reg["fig3"].entry("rtn").checkpoint == RTN
+    her = reg["fig3"].entry("half_energy_return")
+    assert her.policy == "half_energy_return" and her.inner == "rtn" and her.checkpoint == RTN
+    assert reg["fig4"].entry("shortest_path").checkpoint == RTN
+    assert {e.penalty for e in reg["fig4"].entries if e.policy == "rtn"} == {"shortest_path", "constant", "euclidean",
+                                                                             "manhattan"}
+    assert reg["fig5"].entry("d1_1").checkpoint == RTN
+    assert sorted(e.difficulty for e in reg["fig5"].entries if e.policy == "rtn") == [(1, 1), (1, 2), (2, 1), (2, 2)]
+    # every claim names an existing reported.csv row
+    reported = pd.read_csv(REPO / "results" / "paper" / "reported.csv", dtype=str)
+    for exp in reg.values():
+        for c in exp.claims:
+            e, v, m = c["reported"]
+            assert ((reported.experiment == e) & (reported.variant == v) & (reported.metric == m)
+                    & (reported.uavs == "all")).sum() == 1, c
+
+
+def test_stage2_numbers_markdown_and_missing(tmp_path):
+    results = tmp_path / "results"
+    frames = table2_inputs(results)
+    assert main(["report", "table2", "--results", str(results), "--figures", str(tmp_path / "fig")]) == 0
+    s = read_summary(results, "table2")
+    rtn = frames["global_local+centering"]
+    for n in UAVS:
+        part = rtn[rtn.uavs == n]
+        row = s[(s.entry == "global_local+centering") & (s.uavs == n) & (s.metric == "exploration_rate")].iloc[0]
+        mean, lo, hi = bootstrap_mean_ci(part.exploration_rate.to_numpy())
+        assert row.value == pytest.approx(100 * part.exploration_rate.mean(), abs=1e-5)
+        assert (row.ci_lo, row.ci_hi) == (pytest.approx(100 * lo, abs=1e-5), pytest.approx(100 * hi, abs=1e-5))
+        assert row.n == 20 and row.sd == pytest.approx(100 * part.exploration_rate.std(ddof=1), abs=1e-5)
+        row = s[(s.entry == "global_local+centering") & (s.uavs == n) & (s.metric == "return_rate")].iloc[0]
+        pooled = part.returned.sum() / part.launched.sum()  # pooled over UAVs, not a mean of per-episode rates
+        rate, rlo, rhi = wilson_ci(part.returned.sum(), part.launched.sum())
+        assert row.value == pytest.approx(100 * pooled, abs=1e-5)
+        assert (row.ci_lo, row.ci_hi) == (pytest.approx(100 * rlo, abs=1e-5), pytest.approx(100 * rhi, abs=1e-5))
+        assert row.trials == 20 * n and row.successes == part.returned.sum()
+    paper = {2: 92.85, 3: 96.00, 4: 97.67, 5: 98.40, 6: 98.84}
+    ex = s[(s.entry == "global_local+centering") & (s.metric == "exploration_rate")].set_index("uavs")
+    for n, pv in paper.items():
+        assert ex.loc[n, "paper_value"] == pytest.approx(pv)
+        assert ex.loc[n, "diff_points"] == pytest.approx(ex.loc[n, "value"] - pv, abs=1e-5)
+    assert set(ex["preset"]) == {"cpu"} and set(ex["budget"]) == {250000}
+    assert set(ex["checkpoint_sha256"]) == {file_sha256(results / RTN[len("results/"):])}
+    none = s[s.entry == "none"]
+    assert set(none.status) == {"not trained yet"} and none.value.isna().all()
+    assert none[(none.metric == "return_rate") & (none.uavs == 3)].paper_value.iloc[0] == pytest.approx(0.10)
+    assert set(s[s.policy.isin(["frontier", "random"])].preset) == {"baseline"}
+
+    md = (results / "table2" / "table2.md").read_text()
+    v2 = ex.loc[2, "value"]
+    assert f"{v2:.2f} [{ex.loc[2, 'ci_lo']:.2f}, {ex.loc[2, 'ci_hi']:.2f}]" in md
+    assert "92.85" in md and "93.10" in md and "86.25" in md  # the paper's values, trained or not
+    assert f"{v2 - 92.85:+.2f}" in md  # the difference in points
+    assert "**not trained yet**: no checkpoint at `results/checkpoints/table2/none/agent.pt`; train it with " \
+           "`make train-table2`" in md
+    assert "preset `cpu`, budget 250,000 gradient steps" in md
+    assert "Frontier (baseline)" in md and "Random (baseline)" in md and "baseline (no training)" in md
+    assert (tmp_path / "fig" / "table2.png").stat().st_size > 10_000
+    assert (tmp_path / "fig" / "table2.pdf").read_bytes().startswith(b"%PDF")
+
+
+def test_stage2_outputs_are_byte_identical(tmp_path):
+    outs = []
+    for k in range(2):
+        results = tmp_path / f"r{k}"
+        table2_inputs(results)
+        write_episodes(results, "fig4", "frontier", synthetic("frontier", explore=0.99, ret=1.0, rng_seed=2))
+        for exp in ("table2", "fig4"):
+            assert main(["report", exp, "--results", str(results), "--figures", str(results / "figs")]) == 0
+        outs.append(results)
+    files = ["table2/summary.csv", "table2/table2.md", "figs/table2.png", "figs/table2.pdf",
+             "fig4/summary.csv", "fig4/fig4.md", "figs/fig4.png", "figs/fig4.pdf"]
+    for f in files:
+        assert (outs[0] / f).read_bytes() == (outs[1] / f).read_bytes(), f
+    pdf = (outs[0] / "figs/table2.pdf").read_bytes()
+    assert b"CreationDate" not in pdf and b"ModDate" not in pdf
+    assert b"Software" not in (outs[0] / "figs/table2.png").read_bytes()[:4096]
+
+
+def test_stale_checkpoint_is_not_shown(tmp_path):
+    results = tmp_path / "results"
+    table2_inputs(results)
+    ckpt = results / RTN[len("results/"):]
+    ckpt.write_bytes(b"retrained since the evaluation")
+    assert main(["report", "table2", "--results", str(results), "--no-figures"]) == 0
+    s = read_summary(results, "table2")
+    rows = s[s.entry == "global_local+centering"]
+    assert set(rows.status) == {"stale"} and rows.value.isna().all()
+    assert "changed since its evaluation" in (results / "table2" / "table2.md").read_text()
+
+
+def test_text_claims(tmp_path):
+    results = tmp_path / "results"
+    sp = fake_checkpoint(results, RTN)
+    cells = {"shortest_path": (RTN, sp, 0.95), "constant": ("results/checkpoints/fig4/constant/agent.pt", None, 0.05),
+             "euclidean": ("results/checkpoints/fig4/euclidean/agent.pt", None, 0.70),
+             "manhattan": ("results/checkpoints/fig4/manhattan/agent.pt", None, 0.90)}
+    frames = {}
+    for k, (name, (rel, sha, ret)) in enumerate(cells.items()):
+        sha = sha or fake_checkpoint(results, rel)
+        frames[name] = synthetic("rtn", explore=0.9, ret=ret, penalty=name, variant="global_local+centering", sha=sha,
+                                 n=200, rng_seed=10 + k)
+        write_episodes(results, "fig4", name, frames[name])
+    assert main(["report", "fig4", "--results", str(results), "--figures", str(tmp_path / "fig")]) == 0
+    md = (results / "fig4" / "fig4.md").read_text()
+    s = read_summary(results, "fig4")
+    ret = s[s.metric == "return_rate"].set_index(["entry", "uavs"])
+    worst = max(UAVS, key=lambda n: ret.loc[("constant", n), "value"])
+    v, lo, hi = (ret.loc[("constant", worst), c] for c in ("value", "ci_lo", "ci_hi"))
+    assert (f"paper: Constant < 11.88 % (the constant penalty yields a return rate below 11.88 % at every UAV "
+            f"count); ours: {v:.2f} % [{lo:.2f}, {hi:.2f}] (max over UAV counts, at {worst} UAVs) -> **holds**") in md
+    assert "paper: Manhattan < 60 %" in md and "-> **does not hold**" in md  # ours is ~90 %
+    # the gap claim: shortest path - euclidean >= 7.67 points (ours ~25 points, far above)
+    gaps = {n: ret.loc[("shortest_path", n), "value"] - ret.loc[("euclidean", n), "value"] for n in UAVS}
+    n_min = min(gaps, key=gaps.get)
+    assert f"{gaps[n_min]:.2f} points" in md and "7.67 points" in md
+    assert md.count("-> **holds**") == 2
+    # the paper's Fig. 4 constant values (2 and 3 UAVs) beside ours, with the difference
+    assert ret.loc[("constant", 2), "paper_value"] == 0.0 and ret.loc[("constant", 3), "paper_value"] == 0.41
+    assert f"{ret.loc[('constant', 3), 'value'] - 0.41:+.2f}" in md
+
+
+def test_thresholds_derive_rule(tmp_path):
+    results = tmp_path / "results"
+    table2_inputs(results)
+    assert main(["report", "table2", "--results", str(results), "--no-figures"]) == 0
+    assert main(["thresholds", "derive", "--results", str(results), "--episodes", "5"]) == 0
+    th = pd.read_csv(results / "thresholds.csv", dtype={"difficulty": str})
+    assert set(th.policy) == {"rtn", "frontier"}  # random gets none by default
+    s = read_summary(results, "table2").set_index(["entry", "uavs", "metric"])
+    row = th[(th.entry == "global_local+centering") & (th.uavs == 4) & (th.metric == "exploration_rate")].iloc[0]
+    cell = s.loc[("global_local+centering", 4, "exploration_rate")]
+    rule = max(0.0, math.floor((cell.ci_lo - Z * cell.sd / math.sqrt(5)) * 100 + 1e-9) / 100)
+    assert row.threshold == pytest.approx(min(rule, math.floor(row.check_set_value * 100 + 1e-9) / 100))
+    assert row.derived_from == "results/table2/summary.csv (N=20)" and row.n_ci == 5
+    row = th[(th.entry == "global_local+centering") & (th.uavs == 4) & (th.metric == "return_rate")].iloc[0]
+    cell = s.loc[("global_local+centering", 4, "return_rate")]
+    p = cell.value / 100
+    margin = 100 * (p - wilson_lower(p, 5 * 4))
+    assert row.margin == pytest.approx(margin, abs=1e-5)
+    assert row.threshold <= cell.ci_lo - margin + 1e-9
+    assert wilson_lower(0.5, 100) == pytest.approx(wilson_ci(50, 100)[1])
+
+
+def test_stage1_smoke_and_thresholds_check(tmp_path, capsys):
+    results = tmp_path / "results"
+    args = ["--results", str(results)]
+    assert main(["evaluate", "table2", "--episodes", "2", "--uavs", "2", "3", "--record", *args]) == 0
+    err = capsys.readouterr().err
+    assert sorted(p.name for p in (results / "table2" / "recordings").iterdir()) == [
+        "frontier_uavs2.mcap", "frontier_uavs3.mcap", "random_uavs2.mcap", "random_uavs3.mcap"]
+    assert "no checkpoint at" in err and "train it with make train-table2" in err
+    missing = json.loads((results / "table2" / "missing.json").read_text())["missing"]
+    assert [m["entry"] for m in missing] == ["none", "global_local", "centering", "global_local+centering"]
+    ep = results / "table2" / "episodes"
+    assert sorted(p.name for p in ep.glob("*.csv")) == ["frontier.csv", "random.csv"]
+    df = pd.read_csv(ep / "frontier.csv")
+    assert list(df.columns) == list(COLUMNS) and len(df) == 4 and sorted(set(df.uavs)) == [2, 3]
+    # fig3's baselines are the same evaluation: copied, byte for byte
+    assert main(["evaluate", "fig3", "--episodes", "2", "--uavs", "2", "3", "--policies", "frontier", *args]) == 0
+    assert (results / "fig3/episodes/frontier.csv").read_bytes() == (ep / "frontier.csv").read_bytes()
+
+    assert main(["report", "table2", *args, "--no-figures"]) == 0
+    md = (results / "table2" / "table2.md").read_text()
+    assert md.count("**not trained yet**") == 4
+    assert main(["thresholds", "derive", "--episodes", "2", "--experiments", "table2", *args]) == 0
+    capsys.readouterr()
+    # the unchanged policy on the check's episodes meets its thresholds ...
+    assert main(["thresholds", "check", *args]) == 0
+    assert "all 4 rows met their thresholds" in capsys.readouterr().out
+    # ... a degraded one does not: random judged against the frontier's thresholds
+    assert main(["thresholds", "check", "--policy", "random", "--judge-as", "frontier", *args]) == 1
+    out = capsys.readouterr().out
+    assert "FAILED:" in out and "FAIL" in out.split("FAILED:")[1] and "exploration_rate" in out.split("FAILED:")[1]
+    # margins depend on n_ci: another --episodes is refused
+    assert main(["thresholds", "check", "--episodes", "3", *args]) == 2
+
+
+@pytest.mark.skipif(shutil.which("make") is None, reason="needs GNU make")
+def test_makefile_trains_every_registry_agent(tmp_path):
+    stamp = tmp_path / "stamp"
+    stamp.touch()
+    top = tmp_path / "Makefile"
+    top.write_text(f"PYTHON := .venv/bin/python\nSTAMP := {stamp}\ninclude {REPO / 'mk' / 'reproduce.mk'}\n")
+    reg = load_registry()
+    by_target = {}
+    for exp in reg.values():
+        for e in exp.entries:
+            if e.needs_checkpoint:
+                by_target.setdefault(f"train-{exp.name}" if exp.name != "fig3" else "train-table2", []).append(e)
+    for target in ("train-table2", "train-fig4", "train-fig5"):
+        dry = subprocess.run(["make", "-n", "-f", str(top), "-C", str(tmp_path), target, "RESULTS=results"],
+                             capture_output=True, text=True, check=True).stdout
+        for e in by_target[target]:
+            assert f"agents.checkpoint export" in dry
+            assert f" {e.checkpoint}" in dry, (target, e.name)
+            if e.train:  # the entry that owns the checkpoint: trained with its registry arguments
+                d = " ".join(map(str, e.train["difficulty"]))
+                assert (f"--variant {e.train['variant']} --penalty {e.train['penalty']} --difficulty {d} "
+                        f"--out runs/{e.experiment}/{e.name}") in dry, (target, e.name)
+    dry = subprocess.run(["make", "-n", "-f", str(top), "-C", str(tmp_path), "table2", "EPISODES=7", "RECORD=1"],
+                         capture_output=True, text=True, check=True).stdout
+    assert "paper_figures evaluate table2 --episodes 7 --seed 0 --threads 1 --results results --record" in dry
+    assert "paper_figures report table2 --results results" in dry
+
+
+def test_stage1_copies_only_identical_evaluations(tmp_path, capsys):
+    """fig3's RTN entry copies table2's evaluation of the same checkpoint bytes; table2's `none` entry
+    (same bytes at its own path, but the registry expects another variant) is never a copy: it is loaded,
+    fails, and is listed as a wrong checkpoint."""
+    from paper_figures.experiments import evaluation_key
+    results = tmp_path / "results"
+    reg = load_registry()
+    sha = fake_checkpoint(results, RTN)
+    none_rel = reg["table2"].entry("none").checkpoint
+    (results / none_rel[len("results/"):]).parent.mkdir(parents=True)
+    shutil.copyfile(results / RTN[len("results/"):], results / none_rel[len("results/"):])
+    gc = reg["table2"].entry("global_local+centering")
+    key = evaluation_key(gc, results, world="paper", seed=0, episodes=20, uavs=UAVS)
+    src = write_episodes(results, "table2", gc.name, synthetic("rtn", explore=0.9, ret=0.9, sha=sha,
+                                                               variant=gc.variant))
+    src.with_name(f"{gc.name}.meta.json").write_text(json.dumps({"key": key, "policy_info": {"preset": "cpu"}}))
+    assert main(["evaluate", "fig3", "--entries", "rtn", "--episodes", "20", "--results", str(results)]) == 0
+    assert (results / "fig3/episodes/rtn.csv").read_bytes() == src.read_bytes()
+    assert main(["evaluate", "table2", "--entries", "none", "--episodes", "20", "--results", str(results)]) == 1
+    assert not (results / "table2/episodes/none.csv").exists()
+    missing = {m["entry"]: m for m in json.loads((results / "table2/missing.json").read_text())["missing"]}
+    assert missing["none"]["reason"] == "wrong checkpoint" and "FAILED none" in capsys.readouterr().err
+    assert main(["report", "table2", "--results", str(results), "--no-figures"]) == 0
+    assert "**wrong checkpoint**" in (results / "table2/table2.md").read_text()
