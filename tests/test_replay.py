@@ -8,7 +8,7 @@ import torch
 from agents.policy import pack_active, world_energy_scale
 from agents.processing import VARIANTS, process
 from agents.replay import ReplayBuffer, bytes_per_transition
-from benchmark.env import VectorEnv, WorldConfig, observe, world_preset
+from benchmark.env import VectorEnv, observe, world_preset
 
 
 def _collect(variant, steps, capacity, num_envs=3, seed=0, keep=False, world=None):
@@ -16,7 +16,7 @@ def _collect(variant, steps, capacity, num_envs=3, seed=0, keep=False, world=Non
     world = world or world_preset("tight")
     env = VectorEnv(num_envs, world, seed=seed)
     env.reset()
-    scale = world_energy_scale(world)  # 200 for `tight`
+    scale = world_energy_scale(world)  # the divisor of energies in observations (450)
     buf = ReplayBuffer(capacity, variant, num_envs, world.max_uavs, seed=seed, energy_scale=scale)
     rng = np.random.default_rng(seed)
     raw = {}
@@ -73,7 +73,7 @@ def test_next_state_link_is_the_same_uavs_next_observation():
             n = int(nxt[s])
             assert n > s and raw[n][6] == raw[s][6]  # newer slot, same (env, uav)
             e_s = raw[s][2]
-            assert abs(e_s - raw[n][2] - 1 / 200) < 1e-6  # one unit of energy later
+            assert abs(e_s - raw[n][2] - 1 / buf.energy_scale) < 1e-6  # one unit of energy later
             checked_link += 1
     assert checked_done > 0 and checked_link > 100
     # s' of a sampled batch is process() of the next observation
@@ -106,7 +106,7 @@ def test_wrap_around_keeps_links_valid():
     sc = buf.scalar.numpy()
     linked = ok & ~buf.done.numpy() & (nxt != np.arange(300))
     assert linked.sum() > 100
-    assert np.allclose(sc[linked] - sc[nxt[linked]], 1 / 200, atol=1e-6)  # `tight`: energies / 200
+    assert np.allclose(sc[linked] - sc[nxt[linked]], 1 / buf.energy_scale, atol=1e-6)
 
 
 def test_memory_of_50k_rtn_explorer_transitions_is_under_500_mb():
@@ -121,7 +121,7 @@ def test_memory_of_50k_rtn_explorer_transitions_is_under_500_mb():
 def test_state_dict_round_trip_restores_contents_and_sampler():
     buf, _ = _collect("global_local", steps=30, capacity=1000)
     sd = buf.state_dict()
-    other = ReplayBuffer(1000, "global_local", 3, 6, seed=99, energy_scale=200)
+    other = ReplayBuffer(1000, "global_local", 3, 6, seed=99, energy_scale=buf.energy_scale)
     other.load_state_dict(sd)
     assert (other.pos, other.size, other.added) == (buf.pos, buf.size, buf.added)
     assert np.array_equal(other.pending, buf.pending)
@@ -137,3 +137,14 @@ def test_state_dict_round_trip_restores_contents_and_sampler():
 def test_capacity_must_hold_two_collection_steps():
     with pytest.raises(ValueError, match="capacity"):
         ReplayBuffer(50, "none", 8, 6)
+
+
+def test_packing_refuses_observations_of_another_energy_scale():
+    """The exact integer path never rounds silently: energies of another scale are an error."""
+    from benchmark.env import WorldConfig
+
+    world = WorldConfig(energy_range=(150, 200), energy_norm=200.0)  # energies k / 200
+    obs = observe(VectorEnv(2, world, seed=0).reset(), world)
+    with pytest.raises(ValueError, match="not exactly representable"):
+        pack_active(obs, "global_local+centering", energy_scale=450)
+    pack_active(obs, "global_local+centering", energy_scale=world_energy_scale(world))

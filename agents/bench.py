@@ -1,0 +1,223 @@
+"""Section "train" of `python -m benchmark bench`: speed of the DDQN trainer on this machine.
+
+Figures (each the median of `args.repeats` timed repeats after a warm-up):
+
+* ``train_steps_per_s``: gradient steps per second of RTN-Explorer at batch 128 with the `cpu`
+  preset's numerics (bf16 autocast, eager, channels-last, fused Adam, 1 thread, fp32 master
+  weights), through the trainer's own code path: uniform sampling from the packed replay buffer,
+  unpacking to float, DDQN target, loss, backward, Adam(amsgrad), soft update.
+* ``train_steps_per_s_by_mode``: the same for fp32/bf16 x eager/compiled (torch.compile of the whole
+  step; not with ``--quick``, which measures the cpu preset's mode only, to stay fast), and
+  ``compile_s_<precision>``: the first compiled call (compile time; inductor caches kernels on disk,
+  so a first-ever compile takes longer), and the preset's mode with 2 threads instead of 1.
+* ``collect_agent_transitions_per_s``: transitions per second of the `cpu` preset's collection step
+  (32 environments: observation, processing into packed views, one batched bf16 forward for the
+  soft-max actions of every active UAV, environment step, buffer insert).
+* ``replay_bytes_per_transition``: bytes per stored transition for RTN-Explorer (x 50,000 = buffer).
+"""
+from __future__ import annotations
+
+import statistics
+import time
+from dataclasses import replace
+
+from agents.config import make_config
+from agents.replay import bytes_per_transition
+
+__all__ = ["section", "train_speed", "collect_speed"]
+
+
+def _trainer(cfg):
+    from agents.trainer import Trainer
+
+    t = Trainer(cfg, None, progress=False)
+    while len(t.buffer) < t.prefill_target:
+        t.collect_step(random_actions=True)
+    return t
+
+
+def train_speed(precision: str, compile: bool, steps: int = 100, repeats: int = 3, batch_size: int = 128,
+                **overrides) -> dict:
+    """Gradient steps per second of RTN-Explorer (the trainer's gradient_step) in one numeric mode,
+    otherwise with the `cpu` preset's settings (channels-last, fused Adam, its thread count)."""
+    import torch
+
+    if compile:
+        torch._dynamo.reset()  # one compiled trainer at a time (a second instance would recompile)
+    cfg = replace(make_config("cpu"), precision=precision, compile=compile, batch_size=batch_size,
+                  buffer_size=4_000, prefill_fraction=0.5, **overrides)
+    t = _trainer(cfg)
+    t0 = time.perf_counter()
+    t.gradient_step()  # the compile happens here
+    first = time.perf_counter() - t0
+    for _ in range(10):
+        t.gradient_step()
+    rates = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            t.gradient_step()
+        rates.append(steps / (time.perf_counter() - t0))
+    return {"steps_per_s": statistics.median(rates), "best_steps_per_s": max(rates), "first_call_s": first}
+
+
+def collect_speed(steps: int = 200, repeats: int = 3) -> dict:
+    """Transitions per second of the cpu preset's behaviour-policy collection step."""
+    cfg = replace(make_config("cpu"), buffer_size=20_000, compile=False)
+    t = _trainer(cfg)
+    for _ in range(20):
+        t.collect_step()
+    rates = []
+    for _ in range(repeats):
+        n, t0 = 0, time.perf_counter()
+        for _ in range(steps):
+            n += t.collect_step()
+        rates.append(n / (time.perf_counter() - t0))
+    return {"transitions_per_s": statistics.median(rates), "best_transitions_per_s": max(rates),
+            "num_envs": cfg.num_envs, "precision": cfg.precision}
+
+
+def section(args) -> dict:
+    quick = bool(getattr(args, "quick", False))
+    repeats = int(getattr(args, "repeats", 3) or 3)
+    import torch
+
+    cpu = make_config("cpu")
+    torch.set_num_threads(cpu.threads)
+    out = {"replay_bytes_per_transition": bytes_per_transition("global_local+centering")}
+    out["replay_mb_for_50k"] = out["replay_bytes_per_transition"] * 50_000 / 1e6
+    main = f"{cpu.precision}_{'compiled' if cpu.compile else 'eager'}"  # the cpu preset's mode
+    if quick:
+        modes, steps = [(cpu.precision, cpu.compile)], 20
+    else:
+        modes, steps = [("fp32", False), ("bf16", False), ("fp32", True), ("bf16", True)], 100
+    by_mode = {}
+    for precision, comp in modes:
+        r = train_speed(precision, comp, steps=steps, repeats=repeats)
+        key = f"{precision}_{'compiled' if comp else 'eager'}"
+        by_mode[key] = r["steps_per_s"]
+        if comp:
+            out[f"compile_s_{precision}"] = r["first_call_s"]
+    if not quick:  # the preset's mode with the other thread count (2 vs 1 OpenMP threads)
+        other = 2 if cpu.threads == 1 else 1
+        r = train_speed(cpu.precision, cpu.compile, steps=steps, repeats=repeats, threads=other)
+        by_mode[f"{main}_{other}_threads"] = r["steps_per_s"]
+        torch.set_num_threads(cpu.threads)
+    out["train_steps_per_s"] = by_mode[main]
+    out["train_steps_per_s_by_mode"] = by_mode
+    out["train_config"] = {"variant": "global_local+centering", "batch_size": 128, "mode": main,
+                           "channels_last": cpu.channels_last, "fused_adam": cpu.fused_adam,
+                           "threads": torch.get_num_threads(), "master_weights": "fp32"}
+    c = collect_speed(steps=30 if quick else 200, repeats=repeats)
+    out["collect_agent_transitions_per_s"] = c["transitions_per_s"]
+    out["collect_config"] = {"num_envs": c["num_envs"], "precision": c["precision"],
+                             "policy": "soft-max over Q/0.1, one batched forward"}
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# bf16 vs fp32: the same short run in both precisions (results/bf16_check/)
+# ----------------------------------------------------------------------------------------------
+
+
+def bf16_learning_check(out_dir: str = "results/bf16_check", steps: int = 6_000, seed: int = 0,
+                        work_dir: str | None = None) -> dict:
+    """Train the `cpu` preset for `steps` gradient steps in fp32 and in bf16 (same seed, so the same
+    prefill, maps and initial network), and save both metrics CSVs, both greedy-evaluation CSVs, a
+    PNG of the curves and summary.json under `out_dir`."""
+    import json
+    import shutil
+    import tempfile
+    from pathlib import Path
+
+    import pandas as pd
+
+    from agents.trainer import train
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    work = Path(work_dir or tempfile.mkdtemp(prefix="bf16_check_"))
+    summary = {"preset": "cpu", "steps": steps, "seed": seed, "runs": {}}
+    for precision in ("fp32", "bf16"):
+        cfg = make_config("cpu", precision=precision, total_gradient_steps=steps, seed=seed, log_interval=250,
+                          eval_episodes=32, eval_interval=max(steps // 4, 1), checkpoint_interval=steps,
+                          save_replay=False)
+        run = work / precision
+        if run.exists():
+            shutil.rmtree(run)
+        t0 = time.perf_counter()
+        train(cfg, run, progress=False)
+        wall = time.perf_counter() - t0
+        shutil.copy(run / "metrics.csv", out / f"{precision}_metrics.csv")
+        shutil.copy(run / "eval.csv", out / f"{precision}_eval.csv")
+        m = pd.read_csv(run / "metrics.csv")
+        e = pd.read_csv(run / "eval.csv")
+        summary["runs"][precision] = {
+            "config": cfg.to_dict(), "wall_s": wall, "grad_steps_per_s_median": float(m["grad_steps_per_s"].iloc[1:].median()),
+            "final_loss": float(m["loss"].iloc[-1]), "final_mean_q": float(m["mean_q"].iloc[-1]),
+            "final_behaviour_exploration": float(m["exploration_rate"].iloc[-1]),
+            "final_behaviour_return_rate": float(m["return_rate"].iloc[-1]),
+            "eval": e[["grad_step", "exploration_rate", "return_rate"]].to_dict(orient="list"),
+        }
+    a, b = (pd.read_csv(out / f"{p}_metrics.csv") for p in ("fp32", "bf16"))
+    summary["max_abs_diff"] = {c: float((a[c] - b[c]).abs().max()) for c in ("loss", "mean_q", "exploration_rate",
+                                                                             "return_rate")}
+    _plot_check(out, steps)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def _plot_check(out, steps):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import pandas as pd
+
+    fig, axes = plt.subplots(2, 3, figsize=(15, 8))
+    panels = [("loss", "TD loss (Eq. 27)"), ("mean_q", "mean Q(s, a)"),
+              ("exploration_rate", "behaviour policy: exploration rate\n(last 100 episodes)"),
+              ("return_rate", "behaviour policy: return rate\n(last 100 episodes)"),
+              ("episode_return", "behaviour policy: return per UAV")]
+    for precision, style in (("fp32", "-"), ("bf16", "--")):
+        m = pd.read_csv(out / f"{precision}_metrics.csv")
+        e = pd.read_csv(out / f"{precision}_eval.csv")
+        for ax, (col, title) in zip(axes.flat, panels):
+            ax.plot(m["grad_step"], m[col], style, label=precision)
+            ax.set_title(title)
+        ax = axes.flat[5]
+        ax.plot(e["grad_step"], e["exploration_rate"], style + "o", label=f"{precision} exploration")
+        ax.plot(e["grad_step"], e["return_rate"], style + "s", label=f"{precision} return")
+        ax.set_title("greedy evaluation (32 episodes)")
+    for ax in axes.flat:
+        ax.set_xlabel("gradient step")
+        ax.legend()
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"bf16 autocast vs fp32, preset cpu, {steps} gradient steps, same seed")
+    fig.tight_layout()
+    fig.savefig(out / "bf16_vs_fp32.png", dpi=90)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    """``python -m agents.bench [--quick]`` (the section as JSON) or ``bf16-check [--steps N] [--out DIR]``."""
+    import argparse
+    import json
+
+    p = argparse.ArgumentParser(prog="python -m agents.bench", description=main.__doc__)
+    p.add_argument("what", nargs="?", default="section", choices=("section", "bf16-check"))
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--steps", type=int, default=6_000)
+    p.add_argument("--out", default="results/bf16_check")
+    p.add_argument("--work", default=None, help="folder for the two run folders (default: a temp folder)")
+    args = p.parse_args(argv)
+    if args.what == "bf16-check":
+        print(json.dumps(bf16_learning_check(args.out, args.steps, work_dir=args.work), indent=2))
+    else:
+        print(json.dumps(section(args), indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

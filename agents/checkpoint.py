@@ -1,0 +1,282 @@
+"""Checkpoint files: atomic writes, validated loads, inference-only export.
+
+File format (both kinds). A plain `torch.save` zip file (readable with
+``torch.load(path, weights_only=True)``: only tensors, dicts, lists, tuples, strings, numbers) of
+
+    {"format": <kind>, "version": 1, "sha256": <digest of body>, "body": {...}}
+
+where the digest is a SHA-256 over a canonical walk of ``body`` (keys, types, shapes, dtypes and the
+raw bytes of every tensor). A truncated file fails in ``torch.load``; a file whose bytes were
+damaged inside a tensor or a string fails the digest. Either way `load_checkpoint` raises
+`CheckpointError` naming the file, and nothing is loaded into any model.
+
+Kinds:
+
+* ``rtn-explorer-train`` (`TRAIN_FORMAT`): a training checkpoint (``RUN_DIR/checkpoints/
+  ckpt_<gradient step>.pt``): config, counters, online and target networks, optimizer, every RNG
+  state, the environments' state, episode statistics, and the name of the replay file saved with it
+  (``replay_<gradient step>.pt``, kind ``rtn-explorer-replay``). About 24 MB for RTN-Explorer.
+* ``rtn-explorer-policy`` (`POLICY_FORMAT`): an inference-only export (`export_policy`): the online
+  network's weights in fp32 (4.7 MB) or bf16 (2.4 MB), the training config, the gradient step and
+  the sha256 of the training checkpoint it came from. Small enough to commit under ``results/``.
+
+Every write goes to a temporary file in the destination folder, is fsync'ed and then
+``os.replace``'d over the destination (and the folder is fsync'ed), so a reader (or a resumed run)
+sees the old file or the new one, never half of one.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import re
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+
+__all__ = [
+    "CheckpointError", "TRAIN_FORMAT", "REPLAY_FORMAT", "POLICY_FORMAT", "atomic_write", "save_checkpoint",
+    "load_checkpoint", "checkpoint_paths", "latest_checkpoint", "file_sha256", "export_policy",
+    "load_policy_weights", "check_same_network", "network_info",
+]
+
+TRAIN_FORMAT = "rtn-explorer-train"
+REPLAY_FORMAT = "rtn-explorer-replay"
+POLICY_FORMAT = "rtn-explorer-policy"
+VERSION = 1
+_CKPT_RE = re.compile(r"^ckpt_(\d+)\.pt$")
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint that cannot be used: missing, truncated, corrupt, of another kind or network."""
+
+
+# ----------------------------------------------------------------------------------------------
+# Writing
+# ----------------------------------------------------------------------------------------------
+
+
+def atomic_write(path: str | os.PathLike, write) -> None:
+    """Write a file atomically: ``write(fileobj)`` into a temp file beside `path`, fsync, os.replace."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    try:  # make the rename itself durable
+        dfd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(dfd)
+        finally:
+            os.close(dfd)
+    except OSError:
+        pass
+
+
+def _digest(obj: Any) -> str:
+    """SHA-256 over a canonical walk of a checkpoint body."""
+    h = hashlib.sha256()
+
+    def walk(o):
+        if isinstance(o, torch.Tensor):
+            t = o.detach().cpu().contiguous()
+            h.update(f"T{t.dtype}{tuple(t.shape)}".encode())
+            if t.numel():
+                h.update(t.reshape(-1).view(torch.uint8).numpy())
+        elif isinstance(o, dict):
+            h.update(f"D{len(o)}".encode())
+            for k in sorted(o, key=lambda k: (type(k).__name__, str(k))):
+                h.update(f"K{type(k).__name__}:{k}".encode())
+                walk(o[k])
+        elif isinstance(o, (list, tuple)):
+            h.update(f"L{type(o).__name__}{len(o)}".encode())
+            for v in o:
+                walk(v)
+        elif o is None or type(o) in (bool, int, float, str):
+            h.update(f"P{type(o).__name__}:{o!r}".encode())
+        else:
+            raise TypeError(f"checkpoint bodies may hold tensors, dicts, lists and primitives; got {type(o)}")
+
+    walk(obj)
+    return h.hexdigest()
+
+
+def save_checkpoint(path: str | os.PathLike, body: dict, kind: str = TRAIN_FORMAT) -> None:
+    """Atomically write `body` as a checkpoint file of `kind` (see the module docstring)."""
+    wrapped = {"format": kind, "version": VERSION, "sha256": _digest(body), "body": body}
+    atomic_write(path, lambda f: torch.save(wrapped, f))
+
+
+# ----------------------------------------------------------------------------------------------
+# Reading
+# ----------------------------------------------------------------------------------------------
+
+
+def load_checkpoint(path: str | os.PathLike, kind: str | tuple[str, ...] = TRAIN_FORMAT) -> dict:
+    """The validated body of a checkpoint file of `kind` (one kind or a tuple); CheckpointError if not."""
+    path = Path(path)
+    kinds = (kind,) if isinstance(kind, str) else tuple(kind)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path} does not exist")
+    try:
+        wrapped = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # truncated zip, bad bytes, not a torch file
+        raise CheckpointError(f"checkpoint {path} is truncated or corrupt and was not loaded "
+                              f"({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''})") from err
+    if not isinstance(wrapped, dict) or "format" not in wrapped or "body" not in wrapped:
+        raise CheckpointError(f"{path} is not an RTN-Explorer checkpoint (no format header)")
+    if wrapped["format"] not in kinds:
+        raise CheckpointError(f"{path} is a {wrapped['format']!r} file; expected {' or '.join(map(repr, kinds))}")
+    if wrapped.get("version") != VERSION:
+        raise CheckpointError(f"{path} has format version {wrapped.get('version')!r}; this code reads {VERSION}")
+    try:
+        digest = _digest(wrapped["body"])
+    except Exception as err:
+        raise CheckpointError(f"checkpoint {path} is corrupt ({err})") from err
+    if digest != wrapped.get("sha256"):
+        raise CheckpointError(f"checkpoint {path} is corrupt: content digest {digest[:12]}... does not match "
+                              f"the recorded {str(wrapped.get('sha256'))[:12]}...; nothing was loaded")
+    return wrapped["body"]
+
+
+def checkpoint_paths(run_dir: str | os.PathLike) -> list[tuple[int, Path]]:
+    """(gradient step, path) of every training checkpoint of a run folder, oldest first."""
+    folder = Path(run_dir) / "checkpoints"
+    if not folder.is_dir():
+        return []
+    out = []
+    for p in folder.iterdir():
+        m = _CKPT_RE.match(p.name)
+        if m:
+            out.append((int(m.group(1)), p))
+    return sorted(out)
+
+
+def latest_checkpoint(run_dir: str | os.PathLike) -> Path:
+    """The newest training checkpoint of a run folder; CheckpointError if there is none."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise CheckpointError(f"run folder {run_dir} does not exist")
+    paths = checkpoint_paths(run_dir)
+    if not paths:
+        raise CheckpointError(f"run folder {run_dir} holds no checkpoint (checkpoints/ckpt_<step>.pt); "
+                              "nothing to resume (a run writes its first one after checkpoint_interval "
+                              "gradient steps)")
+    return paths[-1][1]
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+# ----------------------------------------------------------------------------------------------
+# Networks
+# ----------------------------------------------------------------------------------------------
+
+
+def check_same_network(expected: dict, found: dict, path: str | os.PathLike | None = None) -> None:
+    """Raise CheckpointError unless two network descriptions (variant, branch shapes, ...) agree."""
+    keys = ("variant", "map_size", "channels", "branch_shapes")
+    diff = [k for k in keys if k in expected and k in found and _norm(expected[k]) != _norm(found[k])]
+    if diff:
+        where = f" {path}" if path else ""
+        raise CheckpointError(
+            f"checkpoint{where} holds a network of variant {found.get('variant')!r} (branch shapes "
+            f"{_norm(found.get('branch_shapes'))}), but variant {expected.get('variant')!r} (branch shapes "
+            f"{_norm(expected.get('branch_shapes'))}) was expected; differing: {', '.join(diff)}")
+
+
+def _norm(v):
+    if isinstance(v, (list, tuple)):
+        return [_norm(x) for x in v]
+    return v
+
+
+def network_info(net) -> dict:
+    """What identifies a QNetwork's shape (stored with every checkpoint)."""
+    return {"variant": net.variant, "map_size": net.map_size, "channels": net.channels,
+            "branch_shapes": [list(s) for s in net.branch_shapes]}
+
+
+def export_policy(checkpoint: str | os.PathLike, out: str | os.PathLike, dtype: str = "fp32") -> Path:
+    """Write an inference-only checkpoint (online weights in fp32 or bf16 + config) from a training one."""
+    if dtype not in ("fp32", "bf16"):
+        raise ValueError(f"dtype={dtype!r}; allowed values: 'fp32', 'bf16'")
+    body = load_checkpoint(checkpoint, TRAIN_FORMAT)
+    tdtype = torch.float32 if dtype == "fp32" else torch.bfloat16
+    weights = {k: v.to(tdtype) for k, v in body["online"].items()}
+    export = {
+        "config": body["config"],
+        "network": body["network"],
+        "counters": {"grad_steps": body["counters"]["grad_steps"], "env_steps": body["counters"]["env_steps"],
+                     "transitions": body["counters"]["transitions"], "episodes": body["counters"]["episodes"]},
+        "weights_dtype": dtype,
+        "online": weights,
+        "source_checkpoint": Path(checkpoint).name,
+        "source_sha256": file_sha256(checkpoint),
+    }
+    save_checkpoint(out, export, POLICY_FORMAT)
+    return Path(out)
+
+
+def load_policy_weights(path: str | os.PathLike) -> dict:
+    """Body of a training checkpoint or a policy export, for inference: keys config, network, counters,
+    online (state_dict, fp32), kind, and sha256 (of the file)."""
+    body = load_checkpoint(path, (TRAIN_FORMAT, POLICY_FORMAT))
+    kind = POLICY_FORMAT if "weights_dtype" in body else TRAIN_FORMAT
+    return {
+        "kind": kind,
+        "config": body["config"],
+        "network": body["network"],
+        "counters": body["counters"],
+        "online": {k: v.float() for k, v in body["online"].items()},
+        "sha256": file_sha256(path),
+    }
+
+
+def main(argv=None) -> int:
+    """``python -m agents.checkpoint export CKPT OUT [--dtype fp32|bf16]``; ``... check FILE``."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m agents.checkpoint", description=main.__doc__)
+    sub = parser.add_subparsers(dest="cmd", required=True)
+    ex = sub.add_parser("export", help="inference-only checkpoint from a training checkpoint or run folder")
+    ex.add_argument("checkpoint", help="a ckpt_<step>.pt file, or a run folder (its newest checkpoint)")
+    ex.add_argument("out")
+    ex.add_argument("--dtype", default="fp32", choices=("fp32", "bf16"))
+    ck = sub.add_parser("check", help="validate a checkpoint file")
+    ck.add_argument("path")
+    args = parser.parse_args(argv)
+    try:
+        if args.cmd == "export":
+            src = Path(args.checkpoint)
+            if src.is_dir():
+                src = latest_checkpoint(src)
+            out = export_policy(src, args.out, args.dtype)
+            print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB) from {src}")
+        else:
+            body = load_checkpoint(args.path, (TRAIN_FORMAT, POLICY_FORMAT, REPLAY_FORMAT))
+            print(f"{args.path}: valid; keys {sorted(body)}")
+    except CheckpointError as err:
+        print(f"error: {err}")
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,126 @@
+"""`python -m benchmark train ...` and `python -m benchmark params`.
+
+train: ``--preset paper|cpu|smoke`` picks the recipe (agents/config.py); ``--variant``, ``--penalty``,
+``--difficulty D_M D_T`` and ``--world`` are orthogonal to it. ``--resume RUN_DIR`` continues a killed
+run from its newest checkpoint (then only ``--steps``, ``--device``, ``--threads`` and ``--no-progress``
+may be given; a changed thread count or device may change the numerics, so the run is then no longer
+bit-identical to an uninterrupted one).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from agents.config import PRESETS, make_config
+from agents.processing import VARIANTS
+from benchmark.env.config import PENALTIES, WORLD_PRESETS
+
+__all__ = ["main_train", "main_params", "build_train_parser"]
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # exit code 2 with the usage, as argparse does
+        self.print_usage(sys.stderr)
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _choice(name: str, allowed):
+    def parse(value: str) -> str:
+        if value not in allowed:
+            raise argparse.ArgumentTypeError(f"unknown {name} {value!r}; valid names: {', '.join(allowed)}")
+        return value
+
+    parse.__name__ = name
+    return parse
+
+
+def build_train_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="python -m benchmark train", description=__doc__,
+                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--preset", type=_choice("preset", tuple(PRESETS)), default=None,
+                   help=f"training recipe: {', '.join(PRESETS)} (default paper)")
+    p.add_argument("--variant", type=_choice("variant", VARIANTS), default=None,
+                   help=f"map processing: {', '.join(VARIANTS)} (default global_local+centering = RTN-Explorer)")
+    p.add_argument("--penalty", type=_choice("penalty", PENALTIES), default=None,
+                   help=f"landing-failure penalty: {', '.join(PENALTIES)} (default shortest_path)")
+    p.add_argument("--difficulty", type=int, nargs=2, metavar=("D_M", "D_T"), default=None,
+                   help="map-generator difficulty, entries in {1, 2} (default 1 1)")
+    p.add_argument("--world", type=_choice("world", tuple(WORLD_PRESETS)), default=None,
+                   help=f"world preset: {', '.join(WORLD_PRESETS)} (default paper)")
+    p.add_argument("--seed", type=int, default=None, help="run seed (default 0)")
+    p.add_argument("--device", default=None, help="auto (CUDA when available), cpu, cuda, cuda:N (default auto)")
+    p.add_argument("--out", default=None, help="run folder (default runs/<timestamp>_<variant>_<penalty>)")
+    p.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue the run in RUN_DIR")
+    p.add_argument("--steps", type=int, default=None, help="total gradient steps (overrides the preset)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch CPU threads (overrides the preset; 1 is more robust on a busy shared machine)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (it is off anyway when not a TTY)")
+    return p
+
+
+def main_train(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = build_train_parser().parse_args(argv)
+    progress = False if args.no_progress else None
+    from agents.checkpoint import CheckpointError
+    from agents.trainer import resume, train
+
+    if args.resume is not None:
+        fixed = {k: getattr(args, k) for k in ("preset", "variant", "penalty", "difficulty", "world", "seed", "out")}
+        given = [f"--{k}" for k, v in fixed.items() if v is not None]
+        if given:
+            print(f"error: --resume continues the run with its recorded config; {', '.join(given)} cannot be "
+                  "changed (only --steps, --device, --threads, --no-progress)", file=sys.stderr)
+            return 2
+        try:
+            out = resume(args.resume, total_gradient_steps=args.steps, progress=progress, device=args.device,
+                         threads=args.threads, argv=argv)
+        except CheckpointError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
+        print(f"run folder: {out}")
+        return 0
+    try:
+        cfg = make_config(args.preset or "paper", variant=args.variant, penalty=args.penalty,
+                          difficulty=tuple(args.difficulty) if args.difficulty else None, world=args.world,
+                          seed=args.seed, device=args.device, total_gradient_steps=args.steps, threads=args.threads)
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    try:
+        out = train(cfg, args.out, progress=progress, argv=argv)
+    except FileExistsError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(f"run folder: {out}")
+    return 0
+
+
+def main_params(argv=None) -> int:
+    """Print the trainable-parameter counts of the four map-processing variants (M = 32)."""
+    p = _Parser(prog="python -m benchmark params", description=main_params.__doc__)
+    p.add_argument("--map-size", type=int, default=32)
+    p.add_argument("--json", action="store_true", help="one JSON object instead of a table")
+    args = p.parse_args(sys.argv[1:] if argv is None else argv)
+    from agents.network import RTN_EXPLORER_PARAMETERS, parameter_counts
+    from agents.processing import branch_shapes
+
+    counts = parameter_counts(map_size=args.map_size)
+    if args.json:
+        import json
+
+        print(json.dumps(counts))
+        return 0
+    print(f"{'variant':<26}{'branches (C,H,W)':<30}{'trainable parameters':>22}")
+    for v, c in counts.items():
+        shapes = " + ".join("x".join(map(str, s)) for s in branch_shapes(v, args.map_size))
+        print(f"{v:<26}{shapes:<30}{c:>22,d}")
+    if args.map_size == 32:
+        ok = counts["global_local+centering"] == RTN_EXPLORER_PARAMETERS
+        print(f"\nRTN-Explorer (global_local+centering): paper states {RTN_EXPLORER_PARAMETERS:,d} "
+              f"({'matches' if ok else 'MISMATCH'})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main_train())

@@ -1,0 +1,283 @@
+"""Training configuration of the DDQN agent (SPEC section 10) and its named presets.
+
+Every constant of the training recipe is a field of `TrainConfig`; a preset is a named instance
+(`PRESETS`). Variant, penalty, difficulty and world are orthogonal to the preset: `make_config`
+applies them (and any other override) to any preset.
+
+What "a step" counts (used throughout `agents/`):
+
+* **environment step** (`env_steps`): one synchronous step of ONE environment, in which every active
+  UAV of that environment acts and adds one transition. One *collection step* steps all
+  `num_envs` environments of the batch together, i.e. `num_envs` environment steps.
+* **transition** (`transitions`): one (s, a, r, s', done) of one active UAV; an environment step adds
+  as many transitions as it has active UAVs (2..6, fewer as UAVs land or run dry).
+* **gradient step** (`grad_steps`): one Adam update on a minibatch of `batch_size` transitions,
+  followed by one soft target update. `total_gradient_steps` is the run's length; the paper's
+  N_max = 3,000,000 "training steps" are gradient steps, taken at 1 gradient step per environment
+  step in the ancestor (`gradient_steps_per_env_step = 1`, one environment).
+
+After the random prefill, each collection step adds `gradient_steps_per_env_step * num_envs` to a
+running budget and takes the whole gradient steps it holds (the fraction carries over), so over a
+run gradient steps / environment steps = `gradient_steps_per_env_step` exactly.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields, replace
+
+from agents.processing import validate_variant
+from benchmark.env.config import PENALTIES, WORLD_PRESETS, check_choice, check_difficulty
+
+__all__ = ["TrainConfig", "PRESETS", "PRECISIONS", "COMPILE_MODES", "make_config", "config_from_dict",
+           "preset_names"]
+
+#: Numeric modes of the forward/backward passes; master weights and optimizer state are always fp32.
+PRECISIONS = ("fp32", "bf16")
+#: torch.compile modes accepted by `compile_mode`.
+COMPILE_MODES = ("default", "reduce-overhead", "max-autotune-no-cudagraphs", "max-autotune")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One DDQN training run. Tags: [paper], [ancestor], [choice] as in SPEC.md."""
+
+    # --- problem (orthogonal options of every preset) -----------------------------------------
+    preset: str = "paper"
+    """Name of the preset this config was built from (recorded in every run folder and checkpoint)."""
+    variant: str = "global_local+centering"
+    """Map-processing variant of Table 2 (agents.processing.VARIANTS); the default is RTN-Explorer."""
+    penalty: str = "shortest_path"
+    """Landing-failure penalty of Fig. 4 (benchmark.env.PENALTIES); shortest_path is the paper's."""
+    difficulty: tuple[int, int] = (1, 1)
+    """Map-generator difficulty [d_m, d_t], entries in {1, 2} (SPEC section 2; Fig. 5 sweeps it)."""
+    world: str = "paper"
+    """World preset (benchmark.env.WORLD_PRESETS). UAV count uniform in [2, 6] and energy uniform in
+    [400, 450] per episode come from the world (VectorEnv with num_uavs=None) [paper]."""
+
+    global_cell: int = 3
+    """g: average-pooling cell of the global view (Eq. 23-25, Table 1) [paper]."""
+    local_size: int = 17
+    """l: side of the central crop of the local view (Eq. 20-22, Table 1) [paper]."""
+
+    # --- DDQN (SPEC section 10) -----------------------------------------------------------------
+    gamma: float = 0.95
+    """Discount factor of Eq. 26 [paper]."""
+    tau: float = 0.005
+    """Soft target update after every gradient step: target <- (1-tau) target + tau online [paper]."""
+    lr: float = 3e-5
+    """Adam learning rate [ancestor]."""
+    amsgrad: bool = True
+    """Adam with the AMSGrad variant [ancestor]."""
+    adam_eps: float = 1e-7
+    """Adam epsilon; 1e-7 is the Keras default the (TensorFlow) ancestor ran with [ancestor]."""
+    buffer_size: int = 50_000
+    """Replay buffer capacity in transitions, uniform sampling [paper]."""
+    batch_size: int = 128
+    """Minibatch size m [paper]."""
+    total_gradient_steps: int = 3_000_000
+    """Length of the run in gradient steps (the paper's N_max training steps) [paper]."""
+    temperature: float = 0.1
+    """beta of the soft-max behaviour policy over Q/beta (Eq. 28) [paper]."""
+    prefill_fraction: float = 0.5
+    """Before the first gradient step the buffer is filled with transitions of uniformly random
+    actions until it holds prefill_fraction * buffer_size transitions [ancestor]."""
+    gradient_steps_per_env_step: float = 1.0
+    """Gradient steps per environment step (of one environment; see the module docstring) [ancestor]."""
+    num_envs: int = 1
+    """Environments stepped together per collection step; all their active UAVs' actions come from
+    one batched forward pass of the one shared network [paper: one environment]."""
+
+    # --- run management -----------------------------------------------------------------------
+    seed: int = 0
+    """Seeds the network initialisation, the behaviour policy, the replay sampler and (offset by
+    env_seed_offset) the training episode stream."""
+    env_seed_offset: int = 1_000_000
+    """Training episodes come from seed stream seed + env_seed_offset, kept apart from the small
+    stream seeds an evaluation uses; the in-training evaluation uses seed + eval_seed_offset [choice]."""
+    eval_seed_offset: int = 2_000_000
+    """Seed stream of the greedy evaluation run during training = seed + eval_seed_offset [choice]."""
+    device: str = "auto"
+    """"auto" (CUDA when available, else CPU), "cpu", "cuda" or "cuda:N"."""
+    precision: str = "fp32"
+    """"fp32", or "bf16": forward and backward under torch.autocast(bfloat16) with fp32 master
+    weights, fp32 optimizer state and an fp32 loss (PRECISIONS)."""
+    compile: bool = False
+    """torch.compile the whole gradient step (forward, DDQN target, loss, backward, Adam, soft update)."""
+    compile_mode: str = "default"
+    """torch.compile mode (COMPILE_MODES)."""
+    channels_last: bool = False
+    """Store network weights and map batches in channels-last memory format (faster oneDNN convs)."""
+    fused_adam: bool = True
+    """Use the fused (single-kernel) Adam implementation (torch.optim.Adam(fused=True))."""
+    threads: int = 0
+    """torch.set_num_threads(threads) when > 0; 0 leaves torch's default."""
+    inference_pad: int = 16
+    """Batched action selection pads the number of active UAVs up to a multiple of this (at most to
+    num_envs x 6 rows), so oneDNN sees few distinct batch shapes (a new shape costs a slow primitive
+    creation)."""
+    checkpoint_interval: int = 50_000
+    """Write a checkpoint every this many gradient steps (and always at the end)."""
+    keep_checkpoints: int = 3
+    """Newest periodic checkpoints kept on disk (older ones are deleted; the final one is kept)."""
+    save_replay: bool = True
+    """Save the replay buffer with each checkpoint (only the newest is kept on disk). With it a
+    resumed run continues bit-for-bit; without it the buffer is refilled by the behaviour policy
+    after resuming and the run diverges from an uninterrupted one."""
+    log_interval: int = 1_000
+    """Append a row to metrics.csv every this many gradient steps (and at the end)."""
+    stats_window: int = 100
+    """Exploration and return rates in metrics.csv are pooled over this many latest finished episodes."""
+    eval_episodes: int = 100
+    """Greedy-policy episodes of the final evaluation (and of each periodic one); 0 disables it."""
+    eval_interval: int = 0
+    """Greedy evaluation every this many gradient steps (0: only at the end)."""
+
+    def __post_init__(self):
+        validate_variant(self.variant)
+        check_choice("penalty", self.penalty, PENALTIES)
+        check_choice("world", self.world, tuple(WORLD_PRESETS))
+        check_choice("precision", self.precision, PRECISIONS)
+        check_choice("compile_mode", self.compile_mode, COMPILE_MODES)
+        object.__setattr__(self, "difficulty", check_difficulty(self.difficulty))
+        positive = ("buffer_size", "batch_size", "num_envs", "checkpoint_interval", "log_interval",
+                    "stats_window", "keep_checkpoints", "inference_pad", "global_cell", "local_size")
+        for name in positive:
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name}={getattr(self, name)!r} must be >= 1")
+        if self.total_gradient_steps < 0:
+            raise ValueError(f"total_gradient_steps={self.total_gradient_steps} must be >= 0")
+        if not 0.0 < self.prefill_fraction <= 1.0:
+            raise ValueError(f"prefill_fraction={self.prefill_fraction} must be in (0, 1]")
+        if self.batch_size > self.buffer_size * self.prefill_fraction:
+            raise ValueError(f"batch_size={self.batch_size} exceeds the prefilled buffer "
+                             f"({self.prefill_fraction} x {self.buffer_size})")
+        if self.gradient_steps_per_env_step <= 0:
+            raise ValueError(f"gradient_steps_per_env_step={self.gradient_steps_per_env_step} must be > 0")
+        if not 0.0 < self.tau <= 1.0:
+            raise ValueError(f"tau={self.tau} must be in (0, 1]")
+        if self.temperature <= 0:
+            raise ValueError(f"temperature={self.temperature} must be > 0")
+        if self.eval_episodes < 0 or self.eval_interval < 0 or self.threads < 0:
+            raise ValueError("eval_episodes, eval_interval and threads must be >= 0")
+
+    def to_dict(self) -> dict:
+        """JSON-able dict of every field (difficulty as a list)."""
+        d = asdict(self)
+        d["difficulty"] = list(self.difficulty)
+        return d
+
+
+def config_from_dict(d: dict) -> TrainConfig:
+    """Inverse of `TrainConfig.to_dict`; unknown keys are an error (a config of another version)."""
+    names = {f.name for f in fields(TrainConfig)}
+    unknown = sorted(set(d) - names)
+    if unknown:
+        raise ValueError(f"unknown TrainConfig field(s) {unknown}")
+    d = dict(d)
+    if "difficulty" in d:
+        d["difficulty"] = tuple(d["difficulty"])
+    return TrainConfig(**d)
+
+
+PAPER = TrainConfig(
+    preset="paper", checkpoint_interval=50_000, log_interval=1_000, eval_episodes=100, eval_interval=250_000,
+)
+"""`paper`: exactly SPEC section 10 / Table 1 (DDQN, gamma 0.95, tau 0.005 after every gradient step,
+Adam(lr 3e-5, amsgrad), buffer 50,000, batch 128, 3,000,000 gradient steps, soft-max beta = 0.1,
+random prefill to half the buffer, 1 gradient step per environment step, one environment), in fp32,
+eager. Run management only: checkpoint every 50,000 gradient steps, log every 1,000, greedy
+evaluation of 100 episodes every 250,000 gradient steps and at the end. On a GPU, `--device cuda`;
+precision/compile may be changed with `make_config(..., precision="bf16", compile=True)` without
+changing the recipe, but the preset keeps the reference numerics."""
+
+CPU = replace(
+    PAPER,
+    preset="cpu",
+    total_gradient_steps=200_000,
+    lr=1e-4,
+    num_envs=32,
+    gradient_steps_per_env_step=0.25,
+    precision="bf16",
+    compile=False,
+    channels_last=True,
+    fused_adam=True,
+    threads=1,
+    checkpoint_interval=10_000,
+    log_interval=1_000,
+    eval_episodes=100,
+    eval_interval=25_000,
+    stats_window=100,
+)
+"""`cpu`: the recipe for about 1.5 hours on this 2-core CPU (about 1.6 h with 1 thread at ~37 gradient
+steps/s; about 1.1 h with ``--threads 2`` at ~57/s when nobody else uses the machine). Differences
+from `paper`, every one of them:
+
+* total_gradient_steps 200,000 instead of 3,000,000 (15x fewer: what ~1.5 h buys);
+* lr 1e-4 instead of 3e-5 (a larger step for the shorter run);
+* num_envs 32 instead of 1 (one batched forward for the actions of all UAVs of 32 environments:
+  ~10,000 transitions/s collected instead of ~1,000 with one environment);
+* gradient_steps_per_env_step 0.25 instead of 1: 8 gradient steps per collection step of 32
+  environments, so each transition is replayed about 128 x 0.25 / 4 = 8 times (the Atari DQN
+  replay ratio) instead of ~32, and the run sees ~800,000 environment steps (~1,900 episodes, i.e.
+  maps) instead of ~200,000 (~500): data is cheap here (collection costs ~6-8 % of the wall clock),
+  gradient steps are not;
+* precision bf16 (autocast; fp32 master weights, optimizer state and loss), channels_last True,
+  fused Adam: speed only (see results/bf16_check/ for the bf16-vs-fp32 learning check). compile
+  stays False: on this CPU, eager bf16 with the fused Adam was as fast as or faster than the compiled
+  step (about 60 vs 56 gradient steps/s with 2 threads, 39 vs 35 with 1) and needs no compile time;
+* threads 1: the machine is shared; with 2 OpenMP threads a gradient step is ~1.5x faster on an
+  idle machine but collapses to 1-4 steps/s as soon as another process competes for a core
+  (every parallel region waits for the descheduled thread), while 1 thread keeps 35-39/s. Use
+  ``--threads 2`` on a dedicated machine;
+* run management: checkpoint every 10,000 gradient steps, greedy evaluation of 100 episodes every
+  25,000 gradient steps.
+
+Unchanged: gamma, tau, Adam(amsgrad, eps), buffer 50,000, batch 128, beta 0.1, prefill half the
+buffer with uniform random actions, the network, the processing, the world."""
+
+SMOKE = replace(
+    PAPER,
+    preset="smoke",
+    total_gradient_steps=300,
+    buffer_size=2_000,
+    batch_size=32,
+    lr=1e-4,
+    num_envs=4,
+    gradient_steps_per_env_step=0.5,
+    precision="fp32",
+    compile=False,
+    threads=1,
+    checkpoint_interval=100,
+    keep_checkpoints=10,
+    log_interval=50,
+    stats_window=20,
+    eval_episodes=2,
+    eval_interval=0,
+)
+"""`smoke`: an end-to-end run in well under a minute for CI: 300 gradient steps at batch 32 from a
+buffer of 2,000 (prefill 1,000 random transitions), 4 environments at 0.5 gradient steps per
+environment step (2 per collection step), lr 1e-4, fp32 eager, 1 thread, a checkpoint every 100
+gradient steps, a metrics row every 50, a 2-episode greedy evaluation at the end. It exercises every
+code path, not learning."""
+
+PRESETS: dict[str, TrainConfig] = {"paper": PAPER, "cpu": CPU, "smoke": SMOKE}
+
+
+def preset_names() -> tuple[str, ...]:
+    return tuple(PRESETS)
+
+
+def make_config(preset: str = "paper", **overrides) -> TrainConfig:
+    """The named preset with `overrides` (None values are ignored), validated.
+
+    Typical overrides: variant, penalty, difficulty, world, seed, device, total_gradient_steps.
+    """
+    check_choice("preset", preset, tuple(PRESETS))
+    names = {f.name for f in fields(TrainConfig)}
+    changes = {k: v for k, v in overrides.items() if v is not None}
+    unknown = sorted(set(changes) - names)
+    if unknown:
+        raise ValueError(f"unknown TrainConfig field(s) {unknown}; valid: {', '.join(sorted(names))}")
+    if "variant" in changes:
+        validate_variant(changes["variant"])
+    return replace(PRESETS[preset], **changes)
+

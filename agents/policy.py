@@ -1,0 +1,231 @@
+"""The trained agent as a `benchmark.policy.Policy`, and the batched Q-value helpers the trainer shares.
+
+Batched action selection (used by training collection and by `RTNPolicy.act`): the active UAVs of
+all environments are gathered into one batch; each gets its own processed views (centering is per
+UAV) via the exact integer path `agents.processing.process_packed` (the same numbers the replay
+buffer stores), and one forward pass of the shared network gives every Q-value. The batch is padded
+with zero rows to a multiple of `pad` so oneDNN sees few distinct shapes.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from agents.checkpoint import CheckpointError, check_same_network, load_policy_weights, network_info
+from agents.network import QNetwork
+from agents.processing import (DEFAULT_GLOBAL_CELL, DEFAULT_LOCAL_SIZE, ENERGY_SCALE, PackedView, process_packed,
+                               quantize_maps, views_to_float)
+
+__all__ = ["RTNPolicy", "resolve_device", "autocast", "pack_active", "batched_q", "softmax_policy",
+           "sample_actions", "world_energy_scale"]
+
+
+def world_energy_scale(world) -> int:
+    """The integer divisor of energies in a world's observations (450 for `paper`, 200 for `tight`).
+
+    The exact integer storage path needs the energy channel to be a multiple of 1/scale."""
+    scale = float(world.energy_scale)
+    if scale != round(scale) or scale < 1:
+        raise ValueError(f"the world's energy scale {scale} must be a positive integer for exact packing")
+    return int(round(scale))
+
+
+def resolve_device(name: str | torch.device = "auto") -> torch.device:
+    """"auto" -> CUDA when available, else CPU; anything else as torch.device."""
+    if isinstance(name, torch.device):
+        return name
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    dev = torch.device(name)
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device {name!r} requested but CUDA is not available")
+    return dev
+
+
+def autocast(device: torch.device, precision: str):
+    """torch.autocast to bfloat16 for precision "bf16", a no-op context for "fp32"."""
+    if precision == "bf16":
+        return torch.autocast(device_type=device.type, dtype=torch.bfloat16)
+    return contextlib.nullcontext()
+
+
+def pack_active(obs, variant: str, g: int = DEFAULT_GLOBAL_CELL, l: int = DEFAULT_LOCAL_SIZE,
+                energy_scale: int = ENERGY_SCALE, check: bool = True):
+    """The active UAVs of an `Observation`: (envs [k], uavs [k], packed views, energy [k] float32).
+
+    energy_scale: the world's divisor of energies (`world_energy_scale`); with `check`, maps that are
+    not exactly representable (e.g. another energy scale) raise ValueError instead of being rounded."""
+    envs, uavs = np.nonzero(obs.active)
+    # quantize once per environment (int16 energy units), then give each UAV its environment's maps
+    q = quantize_maps(torch.from_numpy(obs.maps), energy_scale, check=check)
+    per_uav = q.index_select(0, torch.from_numpy(envs))  # [k, C, M, M] int16
+    pos = torch.from_numpy(np.ascontiguousarray(obs.position[envs, uavs]))
+    packed = process_packed(per_uav, pos, variant, g, l, energy_scale=energy_scale, check=check)
+    energy = np.ascontiguousarray(obs.energy[envs, uavs], dtype=np.float32)
+    return envs, uavs, packed, energy
+
+
+def batched_q(net: torch.nn.Module, packed: Sequence[PackedView], energy: np.ndarray, variant: str, *,
+              g: int = DEFAULT_GLOBAL_CELL, energy_scale: int = ENERGY_SCALE, device: torch.device | None = None,
+              precision: str = "fp32", channels_last: bool = False, pad: int = 32,
+              max_rows: int | None = None) -> torch.Tensor:
+    """Q-values float32 [k, A] on the CPU of k packed observations, in one forward pass.
+
+    The batch is padded with zero rows to a multiple of `pad`, capped at `max_rows` (the number of
+    UAV slots, so a single environment is padded to 6 rows, not 32)."""
+    device = device or next(net.parameters()).device
+    k = len(energy)
+    if k == 0:
+        return torch.zeros((0, net.n_actions))
+    kp = -(-k // pad) * pad
+    if max_rows is not None:
+        kp = max(k, min(kp, int(max_rows)))
+    with torch.inference_mode():
+        pairs = []
+        for v in packed:
+            b, e = v[0], v[1]
+            if kp > k:
+                b = torch.cat([b, b.new_zeros((kp - k,) + tuple(b.shape[1:]))])
+                e = torch.cat([e, e.new_zeros((kp - k,) + tuple(e.shape[1:]))])
+            pairs.append((b.to(device, non_blocking=True), e.to(device, non_blocking=True)))
+        views = views_to_float(pairs, variant, g, energy_scale=energy_scale)
+        if channels_last:
+            views = tuple(x.contiguous(memory_format=torch.channels_last) for x in views)
+        en = torch.zeros(kp, dtype=torch.float32)
+        en[:k] = torch.from_numpy(energy)
+        with autocast(device, precision):
+            q = net(views, en.to(device))
+        return q[:k].float().cpu()
+
+
+def softmax_policy(q: torch.Tensor, temperature: float) -> torch.Tensor:
+    """Eq. 28: pi(a | s) = exp(Q(s, a) / beta) / sum_j exp(Q(s, a_j) / beta), rows of q [k, A]."""
+    return torch.softmax(q.double() / temperature, dim=-1)
+
+
+def sample_actions(probs: torch.Tensor | np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """One action per row of probs [k, A], by inverse CDF with one uniform draw per row from `rng`."""
+    p = probs.numpy() if isinstance(probs, torch.Tensor) else np.asarray(probs)
+    cdf = np.cumsum(p, axis=1)
+    u = rng.random(len(p)) * cdf[:, -1]
+    return np.minimum((cdf <= u[:, None]).sum(axis=1), p.shape[1] - 1).astype(np.int64)
+
+
+class RTNPolicy:
+    """A trained Q-network as a batched `benchmark.policy.Policy`: greedy (argmax Q) by default.
+
+    Args:
+        net: a `QNetwork`. config: the training config (TrainConfig or its dict). device: where the
+        network runs ("auto": CUDA when available). precision: "fp32", "bf16" or "auto" (the
+        precision the network was trained with). greedy: argmax, else the soft-max policy of Eq. 28
+        with `temperature` (default: the config's) sampled with `seed`. meta: extra `describe()` fields.
+    """
+
+    name = "rtn"
+
+    def __init__(self, net: QNetwork, config, *, device: str | torch.device = "auto", precision: str = "auto",
+                 greedy: bool = True, temperature: float | None = None, seed: int = 0, meta: dict | None = None,
+                 channels_last: bool | None = None, pad: int | None = None, energy_scale: int | None = None):
+        cfg = config.to_dict() if hasattr(config, "to_dict") else dict(config)
+        self.config = cfg
+        self.variant = cfg["variant"]
+        if net.variant != self.variant:
+            raise ValueError(f"network variant {net.variant!r} != config variant {self.variant!r}")
+        self.g = int(cfg.get("global_cell", DEFAULT_GLOBAL_CELL))
+        self.l = int(cfg.get("local_size", DEFAULT_LOCAL_SIZE))
+        if energy_scale is None:  # the training world's (observations of another world must match it)
+            from benchmark.env import world_preset
+
+            energy_scale = world_energy_scale(world_preset(cfg.get("world", "paper")))
+        self.energy_scale = int(energy_scale)
+        self.device = resolve_device(device)
+        self.precision = cfg.get("precision", "fp32") if precision == "auto" else precision
+        if self.precision not in ("fp32", "bf16"):
+            raise ValueError(f"precision={precision!r}; allowed values: 'auto', 'fp32', 'bf16'")
+        self.channels_last = bool(cfg.get("channels_last", False) if channels_last is None else channels_last)
+        self.pad = int(pad or cfg.get("inference_pad", 32))
+        self.net = net.to(self.device).eval()
+        if self.channels_last:
+            self.net = self.net.to(memory_format=torch.channels_last)
+        self.greedy = greedy
+        self.temperature = float(cfg.get("temperature", 0.1) if temperature is None else temperature)
+        self.rng = np.random.default_rng(seed)
+        self.meta = dict(meta or {})
+
+    @classmethod
+    def from_checkpoint(cls, path: str | os.PathLike, device: str | torch.device = "auto", *,
+                        variant: str | None = None, **kwargs) -> "RTNPolicy":
+        """Load a training checkpoint (``ckpt_<step>.pt``), a run folder (its newest checkpoint) or a
+        policy export. With `variant`, a checkpoint of another variant is a CheckpointError naming both."""
+        path = Path(path)
+        if path.is_dir():
+            from agents.checkpoint import latest_checkpoint
+
+            export = path / "policy.pt"
+            path = export if export.is_file() else latest_checkpoint(path)
+        loaded = load_policy_weights(path)
+        cfg = loaded["config"]
+        net = QNetwork(cfg["variant"], map_size=int(loaded["network"]["map_size"]),
+                       channels=int(loaded["network"]["channels"]),
+                       g=int(cfg.get("global_cell", DEFAULT_GLOBAL_CELL)),
+                       l=int(cfg.get("local_size", DEFAULT_LOCAL_SIZE)))
+        if variant is not None and variant != cfg["variant"]:
+            expected = network_info(QNetwork(variant, map_size=int(loaded["network"]["map_size"])))
+            check_same_network(expected, loaded["network"], path)
+        check_same_network(network_info(net), loaded["network"], path)
+        try:
+            net.load_state_dict(loaded["online"])
+        except RuntimeError as err:
+            raise CheckpointError(f"checkpoint {path} does not fit the {cfg['variant']!r} network: {err}") from err
+        meta = {"checkpoint": str(path), "checkpoint_sha256": loaded["sha256"],
+                "gradient_steps": int(loaded["counters"]["grad_steps"]), "checkpoint_kind": loaded["kind"]}
+        return cls(net, cfg, device=device, meta=meta, **kwargs)
+
+    # --- Policy protocol ------------------------------------------------------------------------
+    def begin(self, state, envs: np.ndarray) -> None:
+        """No per-episode memory: the network sees only the current observation."""
+
+    def q_values(self, obs):
+        """(envs [k], uavs [k], Q float32 [k, A]) of the active UAVs of an Observation."""
+        if obs.maps.shape[-1] != self.net.map_size:
+            raise ValueError(f"observation maps are {obs.maps.shape[-1]} cells wide; the network was built "
+                             f"for {self.net.map_size}")
+        envs, uavs, packed, energy = pack_active(obs, self.variant, self.g, self.l, self.energy_scale)
+        q = batched_q(self.net, packed, energy, self.variant, g=self.g, energy_scale=self.energy_scale,
+                      device=self.device, precision=self.precision, channels_last=self.channels_last,
+                      pad=self.pad, max_rows=obs.active.size)
+        return envs, uavs, q
+
+    def act(self, state, obs) -> np.ndarray:
+        """Actions [E, U] int64: argmax Q (or a soft-max sample) for every active UAV, 0 elsewhere."""
+        e, u = obs.active.shape
+        actions = np.zeros((e, u), dtype=np.int64)
+        envs, uavs, q = self.q_values(obs)
+        if len(envs):
+            if self.greedy:
+                actions[envs, uavs] = q.argmax(dim=1).numpy()
+            else:
+                actions[envs, uavs] = sample_actions(softmax_policy(q, self.temperature), self.rng)
+        return actions
+
+    def describe(self) -> dict:
+        cfg = self.config
+        out = {
+            "name": self.name,
+            "variant": self.variant,
+            "penalty": cfg.get("penalty"),
+            "difficulty": list(cfg.get("difficulty", [])),
+            "world": cfg.get("world"),
+            "preset": cfg.get("preset"),
+            "gradient_steps": self.meta.get("gradient_steps"),
+            "checkpoint_sha256": self.meta.get("checkpoint_sha256"),
+            "greedy": self.greedy,
+            "precision": self.precision,
+        }
+        out.update({k: v for k, v in self.meta.items() if k not in out})
+        return out

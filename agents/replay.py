@@ -1,0 +1,249 @@
+"""Replay buffer of processed, packed observations (SPEC section 10: 50,000 transitions, uniform).
+
+Storage. Every transition occupies one slot of a ring of `capacity` slots. A slot holds the
+transition's state s in the exact integer form of `agents.processing.process_packed` (per branch:
+uint8 counts of the binary channels and int16 energy units, computed once at collection time and
+also used for the behaviour policy's forward pass), its own energy / 450 (float32), the action
+(uint8), the reward (float32), `done` (bool: the UAV landed or crashed in this step, so the target
+does not bootstrap) and `next` (int32), the slot holding s'.
+
+Index scheme (next states are not stored twice). One UAV's consecutive transitions are
+(s_t, a_t, r_t, s_{t+1}) and (s_{t+1}, a_{t+1}, ...): the state of its next transition *is* the next
+state of this one. So s' is not stored; instead, when the UAV's next transition is written at slot
+j, the previous transition's `next` is set to j. A UAV that is not done at step t is active at
+t + 1 in the same episode (an episode ends only when all its UAVs are done), so a transition's link
+is always set by the very next collection step; until then it is *pending* (`next = -1`) and never
+sampled. A done transition has `next` = its own slot (any valid slot: the target masks it out).
+Because slots are written in order, a transition's next slot is newer than the transition itself,
+so it is overwritten only after the transition is: a stored link is valid as long as the
+transition exists. This halves memory: RTN-Explorer needs 5,110 + 14 = 5,124 bytes per transition,
+256 MB for 50,000 (storing s' too would be 511 MB).
+
+Sampling is uniform over the complete (non-pending) transitions, with the buffer's own
+`numpy.random.Generator` (its state is part of `state_dict`, so a resumed run samples the same
+minibatches).
+"""
+from __future__ import annotations
+
+import json
+from typing import NamedTuple, Sequence
+
+import numpy as np
+import torch
+
+from agents.processing import (DEFAULT_GLOBAL_CELL, DEFAULT_LOCAL_SIZE, ENERGY_SCALE, PackedView, branch_shapes,
+                               validate_variant, views_to_float)
+
+__all__ = ["ReplayBuffer", "Batch", "bytes_per_transition"]
+
+
+class Batch(NamedTuple):
+    """A minibatch in packed form (convert with `views_to_float`, or `ReplayBuffer.to_float`).
+
+    views / next_views: one (binary uint8 [B, C-1, H, W], energy int16 [B, 1, H, W]) pair per branch.
+    energy / next_energy: float32 [B] own energy / 450. action int64 [B]. reward float32 [B].
+    done bool [B] (no bootstrap). index / next_index: int64 [B] slots.
+    """
+
+    views: tuple
+    energy: torch.Tensor
+    action: torch.Tensor
+    reward: torch.Tensor
+    done: torch.Tensor
+    next_views: tuple
+    next_energy: torch.Tensor
+    index: torch.Tensor
+    next_index: torch.Tensor
+
+
+def bytes_per_transition(variant: str, map_size: int = 32, channels: int = 6,
+                         g: int = DEFAULT_GLOBAL_CELL, l: int = DEFAULT_LOCAL_SIZE) -> int:
+    """Bytes one slot of `ReplayBuffer` takes for `variant` (5,124 for RTN-Explorer at M = 32)."""
+    views = sum((c - 1) * h * w * 1 + h * w * 2 for c, h, w in branch_shapes(variant, map_size, channels, g, l))
+    # scalar energy float32 + action uint8 + reward float32 + done bool + next int32
+    return views + 4 + 1 + 4 + 1 + 4
+
+
+class ReplayBuffer:
+    """Ring buffer of `capacity` transitions of `num_envs` x `num_uavs` UAV slots (see module docstring).
+
+    Args:
+        capacity: slots (transitions). variant: map-processing variant (decides the stored views).
+        num_envs, num_uavs: shape of the collector's batch (for the pending-link table).
+        map_size, channels, g, l: as `agents.processing.branch_shapes`. energy_scale: the divisor of
+        the stored energy units (the world's, `agents.policy.world_energy_scale`). seed: the sampler's seed.
+        device: where sampled batches are put (storage stays in CPU memory).
+    """
+
+    def __init__(self, capacity: int, variant: str, num_envs: int, num_uavs: int, map_size: int = 32,
+                 channels: int = 6, g: int = DEFAULT_GLOBAL_CELL, l: int = DEFAULT_LOCAL_SIZE, seed: int = 0,
+                 device: str | torch.device = "cpu", energy_scale: int = ENERGY_SCALE):
+        self.variant = validate_variant(variant)
+        self.capacity = int(capacity)
+        self.num_envs, self.num_uavs = int(num_envs), int(num_uavs)
+        if self.capacity < 2 * self.num_envs * self.num_uavs:
+            raise ValueError(f"capacity={capacity} must be >= 2 x num_envs x num_uavs = "
+                             f"{2 * self.num_envs * self.num_uavs} (one collection step must not overwrite "
+                             "the previous one's pending transitions)")
+        self.map_size, self.channels, self.g, self.l = map_size, channels, g, l
+        self.energy_scale = int(energy_scale)
+        self.shapes = branch_shapes(variant, map_size, channels, g, l)
+        n = self.capacity
+        self.binary = [torch.zeros((n, c - 1, h, w), dtype=torch.uint8) for c, h, w in self.shapes]
+        self.energy_maps = [torch.zeros((n, 1, h, w), dtype=torch.int16) for _, h, w in self.shapes]
+        self.scalar = torch.zeros(n, dtype=torch.float32)
+        self.action = torch.zeros(n, dtype=torch.uint8)
+        self.reward = torch.zeros(n, dtype=torch.float32)
+        self.done = torch.zeros(n, dtype=torch.bool)
+        self.next = torch.full((n,), -1, dtype=torch.int32)
+        self.pending = np.full((self.num_envs, self.num_uavs), -1, dtype=np.int64)
+        self.pos = 0        # next slot to write
+        self.size = 0       # filled slots
+        self.added = 0      # transitions ever added
+        self.rng = np.random.default_rng(seed)
+        self.device = torch.device(device)
+
+    # ------------------------------------------------------------------------------------------
+    @property
+    def bytes_per_transition(self) -> int:
+        return bytes_per_transition(self.variant, self.map_size, self.channels, self.g, self.l)
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the allocated storage (capacity x bytes_per_transition)."""
+        tensors = [*self.binary, *self.energy_maps, self.scalar, self.action, self.reward, self.done, self.next]
+        return sum(t.numel() * t.element_size() for t in tensors)
+
+    def __len__(self) -> int:
+        return self.size
+
+    # ------------------------------------------------------------------------------------------
+    def add(self, envs: np.ndarray, uavs: np.ndarray, views: Sequence[PackedView], energy, action, reward,
+            done) -> np.ndarray:
+        """Store the k transitions of one collection step; returns their slots [k].
+
+        envs, uavs: [k] the (environment, UAV slot) of each transition, each pair at most once; views:
+        `process_packed` of their states (batch k); energy [k] own energy / 450; action [k]; reward [k];
+        done [k] (landed or crashed in this step). Every pending transition of the previous step is
+        linked to the same UAV's transition here, which must be present.
+        """
+        envs = np.asarray(envs, dtype=np.int64)
+        uavs = np.asarray(uavs, dtype=np.int64)
+        k = len(envs)
+        done_np = np.asarray(done, dtype=bool)
+        pending_before = self.pending >= 0
+        covered = np.zeros_like(pending_before)
+        covered[envs, uavs] = True
+        if (pending_before & ~covered).any():
+            missing = np.argwhere(pending_before & ~covered)[:4].tolist()
+            raise RuntimeError(f"pending transitions of (env, uav) {missing} got no next transition: a UAV "
+                               "that was not done must act in the next step")
+        slots = (self.pos + np.arange(k)) % self.capacity
+        st = torch.from_numpy(slots)
+        for i, v in enumerate(views):
+            self.binary[i].index_copy_(0, st, v.binary)
+            self.energy_maps[i].index_copy_(0, st, v.energy)
+        self.scalar[st] = torch.as_tensor(np.asarray(energy, dtype=np.float32))
+        self.action[st] = torch.as_tensor(np.asarray(action).astype(np.uint8))
+        self.reward[st] = torch.as_tensor(np.asarray(reward, dtype=np.float32))
+        self.done[st] = torch.from_numpy(done_np)
+        self.next[st] = torch.from_numpy(np.where(done_np, slots, -1).astype(np.int32))
+        prev = self.pending[envs, uavs]
+        linked = prev >= 0
+        if linked.any():
+            self.next[torch.from_numpy(prev[linked])] = torch.from_numpy(slots[linked].astype(np.int32))
+        self.pending[envs, uavs] = np.where(done_np, -1, slots)
+        self.pos = int((self.pos + k) % self.capacity)
+        self.size = min(self.size + k, self.capacity)
+        self.added += k
+        return slots
+
+    # ------------------------------------------------------------------------------------------
+    def sample_indices(self, batch_size: int) -> np.ndarray:
+        """[batch_size] slots drawn uniformly (with replacement) among complete transitions."""
+        if self.size == 0:
+            raise RuntimeError("cannot sample from an empty replay buffer")
+        nxt = self.next.numpy()
+        idx = self.rng.integers(0, self.size, size=batch_size)
+        bad = nxt[idx] < 0
+        tries = 0
+        while bad.any():
+            idx[bad] = self.rng.integers(0, self.size, size=int(bad.sum()))
+            bad = nxt[idx] < 0
+            tries += 1
+            if tries > 1000:
+                raise RuntimeError("replay buffer holds no complete transition")
+        return idx
+
+    def gather(self, idx: np.ndarray) -> Batch:
+        """The transitions at slots `idx` (packed views of s and s'), on `self.device`."""
+        it = torch.from_numpy(np.asarray(idx, dtype=np.int64))
+        nt = self.next[it].long()
+        both = torch.cat([it, nt])
+        b = len(it)
+        dev = self.device
+        views, next_views = [], []
+        for binary, energy in zip(self.binary, self.energy_maps):
+            bb = binary.index_select(0, both).to(dev, non_blocking=True)
+            ee = energy.index_select(0, both).to(dev, non_blocking=True)
+            views.append((bb[:b], ee[:b]))
+            next_views.append((bb[b:], ee[b:]))
+        sc = self.scalar.index_select(0, both).to(dev, non_blocking=True)
+        return Batch(
+            views=tuple(views),
+            energy=sc[:b],
+            action=self.action.index_select(0, it).long().to(dev, non_blocking=True),
+            reward=self.reward.index_select(0, it).to(dev, non_blocking=True),
+            done=self.done.index_select(0, it).to(dev, non_blocking=True),
+            next_views=tuple(next_views),
+            next_energy=sc[b:],
+            index=it,
+            next_index=nt,
+        )
+
+    def sample(self, batch_size: int) -> Batch:
+        """A uniform minibatch of complete transitions."""
+        return self.gather(self.sample_indices(batch_size))
+
+    def float_views(self, packed: Sequence, dtype: torch.dtype = torch.float32) -> tuple[torch.Tensor, ...]:
+        """`views_to_float` for this buffer's variant: the network's float branch tensors."""
+        return views_to_float(packed, self.variant, self.g, energy_scale=self.energy_scale, dtype=dtype)
+
+    # ------------------------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        """Everything needed to restore the buffer exactly (filled slots only), as tensors and strings."""
+        n = self.size
+        return {
+            "variant": self.variant,
+            "capacity": self.capacity,
+            "shape": [self.num_envs, self.num_uavs, self.map_size, self.channels, self.g, self.l, self.energy_scale],
+            "binary": [t[:n].clone() for t in self.binary],
+            "energy_maps": [t[:n].clone() for t in self.energy_maps],
+            "scalar": self.scalar[:n].clone(),
+            "action": self.action[:n].clone(),
+            "reward": self.reward[:n].clone(),
+            "done": self.done[:n].clone(),
+            "next": self.next[:n].clone(),
+            "pending": torch.from_numpy(self.pending.copy()),
+            "pos": self.pos,
+            "size": self.size,
+            "added": self.added,
+            "rng": json.dumps(self.rng.bit_generator.state),
+        }
+
+    def load_state_dict(self, d: dict) -> None:
+        """Restore `state_dict()`; the buffer must have been built with the same variant and sizes."""
+        mine = [self.num_envs, self.num_uavs, self.map_size, self.channels, self.g, self.l, self.energy_scale]
+        if d["variant"] != self.variant or int(d["capacity"]) != self.capacity or list(d["shape"]) != mine:
+            raise ValueError(f"replay state of variant {d['variant']!r}, capacity {d['capacity']}, shape "
+                             f"{list(d['shape'])} does not fit this buffer (variant {self.variant!r}, capacity "
+                             f"{self.capacity}, shape {mine})")
+        n = int(d["size"])
+        for dst, src in zip(self.binary + self.energy_maps, list(d["binary"]) + list(d["energy_maps"])):
+            dst[:n] = src
+        for name in ("scalar", "action", "reward", "done", "next"):
+            getattr(self, name)[:n] = d[name]
+        self.next[n:] = -1
+        self.pending = d["pending"].numpy().astype(np.int64).copy()
+        self.pos, self.size, self.added = int(d["pos"]), n, int(d["added"])
+        self.rng.bit_generator.state = json.loads(d["rng"])

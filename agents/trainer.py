@@ -1,0 +1,656 @@
+"""DDQN training of the RTN-Explorer agent (paper Section 4.3, Algorithm 1; SPEC section 10).
+
+Reads top to bottom like CleanRL's ``dqn.py``: first the math (Eq. 26-28 and the soft update), then
+the pieces of a run (world, environments, networks, optimizer, replay buffer), the collection
+step, the gradient step, and the loop. What "a step" counts is defined in `agents.config`.
+
+The loop::
+
+    prefill: uniform random actions until the buffer holds prefill_fraction * buffer_size transitions
+    repeat until total_gradient_steps gradient steps:
+        one collection step: the num_envs environments step together; every active UAV's action is
+            sampled from soft-max(Q / beta) (Eq. 28), all Q-values from one batched forward pass of the
+            one shared network; every active UAV adds one transition (done = landed or crashed)
+        budget += gradient_steps_per_env_step * num_envs; take the whole gradient steps in the budget:
+            sample a uniform minibatch, DDQN target (Eq. 26), MSE loss (Eq. 27), one Adam step, one soft
+            target update (tau)
+        log / checkpoint / evaluate when a multiple of their interval was crossed
+
+A run folder (`RunFolder`) holds config.json, command.txt, git.json, metrics.csv, eval.csv,
+checkpoints/ (ckpt_<grad step>.pt + the newest replay_<grad step>.pt) and, at the end, policy.pt
+(an inference-only export).
+
+Resume (`resume`): the newest checkpoint restores the networks, the optimizer, every counter, every
+RNG (the behaviour policy's and the replay sampler's numpy Generators, torch's global generator),
+the environments mid-episode (their states and episode counters) and, when `save_replay` is on (the
+default), the replay buffer: the resumed run then continues exactly as the uninterrupted one would
+have (same minibatches, same actions, bit-identical parameters; tests/test_trainer.py checks it with a
+real SIGKILL). Exactness assumes the same machine type, torch build, device and thread count (the
+kernels' summation order depends on them). What differs: the wall-clock and rate columns of metrics.csv, and the metrics/eval rows written after
+the checkpoint by the killed process (they are dropped and re-written). Without the replay file the
+buffer restarts empty and is refilled by the behaviour policy (no gradient steps meanwhile) to the
+prefill level; from then on the run differs from an uninterrupted one.
+"""
+from __future__ import annotations
+
+import collections
+import copy
+import csv
+import datetime as _dt
+import json
+import os
+import platform
+import shlex
+import subprocess
+import sys
+import time
+from dataclasses import asdict, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from agents.checkpoint import (REPLAY_FORMAT, TRAIN_FORMAT, CheckpointError, check_same_network, checkpoint_paths,
+                               latest_checkpoint, load_checkpoint, network_info, save_checkpoint, export_policy)
+from agents.config import TrainConfig, config_from_dict
+from agents.network import QNetwork, count_parameters
+from agents.policy import (RTNPolicy, autocast, batched_q, pack_active, resolve_device, sample_actions,
+                           softmax_policy, world_energy_scale)
+from agents.processing import views_to_float
+from agents.replay import ReplayBuffer
+from benchmark.env import NUM_ACTIONS, EnvState, VectorEnv, observe, world_preset
+from benchmark.env.metrics import episode_metrics
+
+__all__ = ["ddqn_target", "td_loss", "softmax_policy", "soft_update_", "Trainer", "train", "resume", "evaluate",
+           "METRICS_COLUMNS", "EVAL_COLUMNS"]
+
+
+# ==============================================================================================
+# 1. The math
+# ==============================================================================================
+
+
+def ddqn_target(reward: torch.Tensor, done: torch.Tensor, q_next_online: torch.Tensor,
+                q_next_target: torch.Tensor, gamma: float) -> torch.Tensor:
+    """Eq. 26: y = r + gamma * Q_target(s', argmax_a' Q_online(s', a')), and y = r when done.
+
+    reward [B], done [B] bool (the UAV landed or crashed: its last step, no bootstrap),
+    q_next_online / q_next_target [B, A] Q-values of s' from the online / target network.
+    """
+    best = q_next_online.argmax(dim=1, keepdim=True)
+    value = q_next_target.gather(1, best).squeeze(1)
+    return reward + gamma * (~done).to(value.dtype) * value
+
+
+def td_loss(q: torch.Tensor, action: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Eq. 27: mean over the batch of (Q(s, a) - y)^2 on the taken action; returns (loss, Q(s, a) [B])."""
+    q_taken = q.gather(1, action.long().unsqueeze(1)).squeeze(1)
+    return F.mse_loss(q_taken, target), q_taken
+
+
+@torch.no_grad()
+def soft_update_(target: nn.Module, online: nn.Module, tau: float) -> None:
+    """theta_target <- (1 - tau) * theta_target + tau * theta_online, in place, every parameter."""
+    tp = [p for p in target.parameters()]
+    op = [p for p in online.parameters()]
+    torch._foreach_lerp_(tp, op, tau)
+
+
+# ==============================================================================================
+# 2. Small helpers: world state <-> tensors, git, CSV
+# ==============================================================================================
+
+METRICS_COLUMNS = ("grad_step", "env_steps", "transitions", "episodes", "loss", "mean_q", "exploration_rate",
+                   "return_rate", "episode_return", "buffer_size", "transitions_per_s", "grad_steps_per_s", "wall_s")
+"""metrics.csv: loss and mean_q are means over the gradient steps since the previous row; the three
+episode columns are pooled over the latest `stats_window` finished episodes (return rate = returned /
+launched UAVs, episode_return = mean undiscounted return per UAV); the rates are since the previous row."""
+EVAL_COLUMNS = ("grad_step", "episodes", "exploration_rate", "return_rate", "returned", "launched", "mean_steps",
+                "wall_s")
+TIMING_COLUMNS = ("transitions_per_s", "grad_steps_per_s", "wall_s")
+
+
+def _state_to_tensors(state: EnvState | None) -> dict | None:
+    if state is None:
+        return None
+    return {k: torch.from_numpy(np.array(v, copy=True)) for k, v in asdict(state).items()}
+
+
+def _state_from_tensors(d: dict | None) -> EnvState | None:
+    if d is None:
+        return None
+    return EnvState(**{k: v.numpy().copy() for k, v in d.items()})
+
+
+def env_state_dict(env: VectorEnv) -> dict:
+    """Everything a VectorEnv needs to continue its episode streams exactly (state mid-episode,
+    the pre-generated next episodes, per-environment episode counters)."""
+    return {"next": torch.from_numpy(env._next.copy()), "stale": torch.from_numpy(env._stale.copy()),
+            "state": _state_to_tensors(env.state), "ahead": _state_to_tensors(env._ahead)}
+
+
+def load_env_state(env: VectorEnv, d: dict) -> None:
+    env._next = d["next"].numpy().astype(np.int64).copy()
+    env._stale = d["stale"].numpy().astype(bool).copy()
+    env.state = _state_from_tensors(d["state"])
+    env._ahead = _state_from_tensors(d["ahead"])
+
+
+def git_info(root: Path | None = None) -> dict:
+    """Commit and dirty flag of the source tree (None when git or the repository is unavailable)."""
+    root = root or Path(__file__).resolve().parents[1]
+    out = {"commit": None, "dirty": None, "status": []}
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10)
+        if commit.returncode == 0:
+            out["commit"] = commit.stdout.strip()
+        status = subprocess.run(["git", "status", "--porcelain"], cwd=root, capture_output=True, text=True,
+                                timeout=20)
+        if status.returncode == 0:
+            lines = [ln for ln in status.stdout.splitlines() if ln.strip()]
+            out["dirty"] = bool(lines)
+            out["status"] = lines[:200]
+    except (OSError, subprocess.SubprocessError) as err:
+        out["error"] = str(err)
+    return out
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return "" if np.isnan(v) else repr(v)
+    return str(v)
+
+
+def _truncate_csv(path: Path, max_step: int) -> None:
+    """Keep the header and the rows with grad_step <= max_step (rows a killed process wrote late)."""
+    if not path.is_file():
+        return
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        return
+    keep = [rows[0]] + [r for r in rows[1:] if r and int(r[0]) <= max_step]
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with open(tmp, "w", newline="") as f:
+        csv.writer(f).writerows(keep)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _append_csv(path: Path, columns, row: dict) -> None:
+    new = not path.is_file() or path.stat().st_size == 0
+    with open(path, "a", newline="") as f:
+        w = csv.writer(f)
+        if new:
+            w.writerow(columns)
+        w.writerow([_fmt(row[c]) for c in columns])
+        f.flush()
+
+
+def default_run_dir(cfg: TrainConfig, root: str | Path = "runs") -> Path:
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    return Path(root) / f"{stamp}_{cfg.variant}_{cfg.penalty}"
+
+
+# ==============================================================================================
+# 3. Greedy evaluation (seeded episodes, separate from the training stream)
+# ==============================================================================================
+
+
+def evaluate(policy, world, difficulty, episodes: int, seed: int, num_uavs: int | None = None,
+             max_envs: int = 100) -> dict:
+    """Run episodes 0..episodes-1 of seed stream `seed` with `policy`; pooled metrics.
+
+    Batches of at most `max_envs` environments without auto-reset; every episode runs to its end.
+    """
+    expl, returned, launched, steps = [], 0, 0, []
+    for start in range(0, episodes, max_envs):
+        n = min(max_envs, episodes - start)
+        env = VectorEnv(n, world, seed=seed, difficulty=difficulty, num_uavs=num_uavs, first_episode=start,
+                        stride=1, auto_reset=False)
+        state = env.reset()
+        policy.begin(state, np.arange(n))
+        while not state.done.all():
+            state, _, _ = env.step(policy.act(state, observe(state, world)))
+        m = episode_metrics(state)
+        expl.extend(m["exploration_rate"].tolist())
+        returned += int(m["returned"].sum())
+        launched += int(m["launched"].sum())
+        steps.extend(m["steps"].tolist())
+    return {"episodes": episodes, "exploration_rate": float(np.mean(expl)) if expl else float("nan"),
+            "return_rate": returned / launched if launched else float("nan"), "returned": returned,
+            "launched": launched, "mean_steps": float(np.mean(steps)) if steps else float("nan")}
+
+
+# ==============================================================================================
+# 4. The trainer
+# ==============================================================================================
+
+
+class Trainer:
+    """One DDQN run: build everything from `cfg`; `run()` trains to `cfg.total_gradient_steps`.
+
+    run_dir: the run folder (created). progress: tqdm bar (default: only on a TTY).
+    """
+
+    def __init__(self, cfg: TrainConfig, run_dir: str | Path | None = None, progress: bool | None = None):
+        self.cfg = cfg
+        self.run_dir = Path(run_dir) if run_dir is not None else None
+        self.progress = sys.stderr.isatty() if progress is None else progress
+        if cfg.threads > 0:
+            torch.set_num_threads(cfg.threads)
+        self.device = resolve_device(cfg.device)
+
+        # --- world and environments: team size in [2, 6] and energy in [400, 450] per episode come
+        # from the world (num_uavs=None); the training stream is seed + env_seed_offset.
+        self.world = world_preset(cfg.world, cfg.penalty)
+        self.env = VectorEnv(cfg.num_envs, self.world, seed=cfg.seed + cfg.env_seed_offset,
+                             difficulty=cfg.difficulty, num_uavs=None)
+        self.env.reset()
+        self.num_uavs = self.world.max_uavs
+        self.energy_scale = world_energy_scale(self.world)  # observations' energies are k / energy_scale
+
+        # --- networks: one online network shared by every UAV, a target copy, Adam(amsgrad)
+        torch.manual_seed(cfg.seed)
+        self.online = QNetwork(cfg.variant, map_size=self.world.size, g=cfg.global_cell, l=cfg.local_size)
+        self.online.to(self.device)
+        if cfg.channels_last:
+            self.online = self.online.to(memory_format=torch.channels_last)
+        self.target = copy.deepcopy(self.online)
+        for p in self.target.parameters():
+            p.requires_grad_(False)
+        fused = bool(cfg.fused_adam)
+        self.optimizer = torch.optim.Adam(self.online.parameters(), lr=cfg.lr, eps=cfg.adam_eps, amsgrad=cfg.amsgrad,
+                                          **({"fused": True} if fused else {}))
+
+        # --- replay buffer and the two numpy Generators (behaviour policy, sampler)
+        self.buffer = ReplayBuffer(cfg.buffer_size, cfg.variant, cfg.num_envs, self.num_uavs, map_size=self.world.size,
+                                   g=cfg.global_cell, l=cfg.local_size, seed=_sub_seed(cfg.seed, 2), device=self.device,
+                                   energy_scale=self.energy_scale)
+        self.policy_rng = np.random.default_rng(_sub_seed(cfg.seed, 1))
+        self.prefill_target = int(cfg.prefill_fraction * cfg.buffer_size)
+
+        # --- counters (see agents/config.py for what each step counts)
+        self.grad_steps = 0
+        self.env_steps = 0
+        self.transitions = 0
+        self.episodes = 0
+        self.collect_steps = 0
+        self.budget = 0.0
+        self.elapsed = 0.0          # wall-clock seconds of all previous sessions of this run
+        self.last_log = 0
+        self.last_ckpt = 0
+        self.last_eval = 0
+        self.stats = collections.deque(maxlen=cfg.stats_window)  # (exploration, returned, launched, return)
+        self._acc = torch.zeros(3, dtype=torch.float64, device=self.device)  # loss sum, Q sum, gradient steps
+        self._one = torch.ones((), dtype=torch.float64, device=self.device)
+        self.resumed_from: str | None = None
+        self._checked_steps = 0
+
+        self._step_fn = (torch.compile(self._gradient_step, mode=cfg.compile_mode, dynamic=False)
+                         if cfg.compile else self._gradient_step)
+
+    # ------------------------------------------------------------------------------------------
+    # collection: one synchronous step of all environments
+    # ------------------------------------------------------------------------------------------
+    def collect_step(self, random_actions: bool = False) -> int:
+        """Step every environment once; every active UAV adds a transition. Returns how many."""
+        cfg = self.cfg
+        obs = observe(self.env.state, self.world)
+        # The exactness check of the integer packing (observations must be multiples of 1/energy_scale)
+        # costs ~8 % of a collection step: run it on the first step of a session and every 1000th.
+        check = self._checked_steps == 0 or self.collect_steps % 1000 == 0
+        self._checked_steps += 1
+        envs, uavs, packed, energy = pack_active(obs, cfg.variant, cfg.global_cell, cfg.local_size,
+                                                 self.energy_scale, check=check)
+        k = len(envs)
+        if random_actions:  # replay prefill [ancestor]
+            actions = self.policy_rng.integers(0, NUM_ACTIONS, size=k)
+        else:  # Eq. 28: soft-max over Q / beta, one batched forward for all active UAVs
+            q = batched_q(self.online, packed, energy, cfg.variant, g=cfg.global_cell,
+                          energy_scale=self.energy_scale, device=self.device,
+                          precision=cfg.precision, channels_last=cfg.channels_last, pad=cfg.inference_pad,
+                          max_rows=cfg.num_envs * self.num_uavs)
+            actions = sample_actions(softmax_policy(q, cfg.temperature), self.policy_rng)
+        full = np.zeros((cfg.num_envs, self.num_uavs), dtype=np.int64)
+        full[envs, uavs] = actions
+        _, result, finished = self.env.step(full)
+        # One transition per active UAV; no bootstrap past its last step (landed or crashed).
+        done = (result.landed | result.crashed)[envs, uavs]
+        self.buffer.add(envs, uavs, packed, energy, actions, result.reward[envs, uavs], done)
+        self.collect_steps += 1
+        self.env_steps += cfg.num_envs
+        self.transitions += k
+        if finished is not None:
+            m = finished.metrics
+            present = finished.state.present
+            team_return = (finished.state.episode_return * present).sum(1) / np.maximum(present.sum(1), 1)
+            for i in range(len(finished.envs)):
+                self.stats.append((float(m["exploration_rate"][i]), int(m["returned"][i]), int(m["launched"][i]),
+                                   float(team_return[i])))
+            self.episodes += len(finished.envs)
+        return k
+
+    # ------------------------------------------------------------------------------------------
+    # one gradient step (compiled as a whole when cfg.compile)
+    # ------------------------------------------------------------------------------------------
+    def _gradient_step(self, views, energy, action, reward, done, next_views, next_energy):
+        cfg = self.cfg
+        s = views_to_float(views, cfg.variant, cfg.global_cell, energy_scale=self.energy_scale)
+        s2 = views_to_float(next_views, cfg.variant, cfg.global_cell, energy_scale=self.energy_scale)
+        if cfg.channels_last:
+            s = tuple(x.contiguous(memory_format=torch.channels_last) for x in s)
+            s2 = tuple(x.contiguous(memory_format=torch.channels_last) for x in s2)
+        with autocast(self.device, cfg.precision):
+            with torch.no_grad():
+                q_next_online = self.online(s2, next_energy).float()
+                q_next_target = self.target(s2, next_energy).float()
+                y = ddqn_target(reward, done, q_next_online, q_next_target, cfg.gamma)
+            q = self.online(s, energy).float()
+        loss, q_taken = td_loss(q, action, y)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        soft_update_(self.target, self.online, cfg.tau)
+        return loss.detach(), q_taken.detach().mean()
+
+    def gradient_step(self) -> None:
+        b = self.buffer.sample(self.cfg.batch_size)
+        loss, q = self._step_fn(b.views, b.energy, b.action, b.reward, b.done, b.next_views, b.next_energy)
+        self._acc += torch.stack([loss.double(), q.double(), self._one])  # no host sync per step
+        self.grad_steps += 1
+
+    # ------------------------------------------------------------------------------------------
+    # the loop
+    # ------------------------------------------------------------------------------------------
+    def run(self) -> Path | None:
+        cfg = self.cfg
+        total = cfg.total_gradient_steps
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, initial=self.grad_steps, disable=not self.progress, unit="step", dynamic_ncols=True,
+                   smoothing=0.05, desc="prefill" if self.grad_steps == 0 else "train")
+        self._t0 = time.perf_counter()
+        self._last_t, self._last_trans, self._last_grad = self._t0, self.transitions, self.grad_steps
+        try:
+            while self.grad_steps < total:
+                filling = len(self.buffer) < self.prefill_target
+                self.collect_step(random_actions=filling and self.grad_steps == 0)
+                if filling:
+                    if self.progress and self.collect_steps % 50 == 0:
+                        bar.set_postfix_str(f"buffer {len(self.buffer)}/{self.prefill_target}")
+                    if len(self.buffer) >= self.prefill_target:  # rates of the first row: training only
+                        self._last_t, self._last_trans = time.perf_counter(), self.transitions
+                    continue
+                self.budget += cfg.gradient_steps_per_env_step * cfg.num_envs
+                n = min(int(self.budget), total - self.grad_steps)
+                self.budget -= n
+                for _ in range(n):
+                    self.gradient_step()
+                if n:
+                    bar.update(n)
+                    bar.set_description("train", refresh=False)
+                self._after_steps(bar)
+            self._finish(bar)
+        finally:
+            bar.close()
+        return self.run_dir
+
+    def _now(self) -> float:
+        return self.elapsed + time.perf_counter() - self._t0
+
+    def _crossed(self, last: int, interval: int) -> bool:
+        return interval > 0 and self.grad_steps // interval > last // interval
+
+    def _after_steps(self, bar) -> None:
+        cfg = self.cfg
+        if self._crossed(self.last_log, cfg.log_interval):
+            self.log(bar)
+        if cfg.eval_episodes and self._crossed(self.last_eval, cfg.eval_interval):
+            self.evaluate_now()
+        if self._crossed(self.last_ckpt, cfg.checkpoint_interval):
+            self.save()
+
+    def _finish(self, bar) -> None:
+        cfg = self.cfg
+        if self.grad_steps != self.last_log or self.grad_steps == 0:
+            self.log(bar)
+        if cfg.eval_episodes and self.last_eval != self.grad_steps:
+            self.evaluate_now()
+        if self.run_dir is not None:
+            if self.last_ckpt != self.grad_steps or not checkpoint_paths(self.run_dir):
+                self.save()
+            ck = self.run_dir / "checkpoints" / f"ckpt_{self.grad_steps:09d}.pt"
+            export_policy(ck, self.run_dir / "policy.pt", "fp32")
+
+    # ------------------------------------------------------------------------------------------
+    # logging and evaluation
+    # ------------------------------------------------------------------------------------------
+    def episode_stats(self) -> dict:
+        if not self.stats:
+            return {"exploration_rate": float("nan"), "return_rate": float("nan"), "episode_return": float("nan")}
+        a = np.array(self.stats, dtype=np.float64)
+        return {"exploration_rate": float(a[:, 0].mean()), "return_rate": float(a[:, 1].sum() / max(a[:, 2].sum(), 1)),
+                "episode_return": float(a[:, 3].mean())}
+
+    def log(self, bar=None) -> dict:
+        now = time.perf_counter()
+        dt = max(now - self._last_t, 1e-9)
+        acc = self._acc.cpu().tolist()
+        n = acc[2]
+        row = {"grad_step": self.grad_steps, "env_steps": self.env_steps, "transitions": self.transitions,
+               "episodes": self.episodes, "loss": acc[0] / n if n else float("nan"),
+               "mean_q": acc[1] / n if n else float("nan"), **self.episode_stats(),
+               "buffer_size": len(self.buffer), "transitions_per_s": (self.transitions - self._last_trans) / dt,
+               "grad_steps_per_s": (self.grad_steps - self._last_grad) / dt, "wall_s": self._now()}
+        self._acc.zero_()
+        self._last_t, self._last_trans, self._last_grad = now, self.transitions, self.grad_steps
+        self.last_log = self.grad_steps
+        if self.run_dir is not None:
+            _append_csv(self.run_dir / "metrics.csv", METRICS_COLUMNS, row)
+        if bar is not None and not bar.disable:
+            bar.set_postfix(loss=f"{row['loss']:.3g}", expl=f"{row['exploration_rate']:.3f}",
+                            ret=f"{row['return_rate']:.3f}", tps=f"{row['transitions_per_s']:.0f}", refresh=False)
+        return row
+
+    def policy(self) -> RTNPolicy:
+        return RTNPolicy(self.online, self.cfg, device=self.device, precision=self.cfg.precision,
+                         channels_last=self.cfg.channels_last, pad=self.cfg.inference_pad,
+                         energy_scale=self.energy_scale)
+
+    def evaluate_now(self) -> dict:
+        cfg = self.cfg
+        res = evaluate(self.policy(), self.world, cfg.difficulty, cfg.eval_episodes, cfg.seed + cfg.eval_seed_offset)
+        self.online.train()
+        res = {"grad_step": self.grad_steps, **res, "wall_s": self._now()}
+        self.last_eval = self.grad_steps
+        if self.run_dir is not None:
+            _append_csv(self.run_dir / "eval.csv", EVAL_COLUMNS, res)
+        return res
+
+    # ------------------------------------------------------------------------------------------
+    # checkpoints
+    # ------------------------------------------------------------------------------------------
+    def state_body(self, replay_file: str | None) -> dict:
+        return {
+            "config": self.cfg.to_dict(),
+            "network": network_info(self.online),
+            "counters": {"grad_steps": self.grad_steps, "env_steps": self.env_steps, "transitions": self.transitions,
+                         "episodes": self.episodes, "collect_steps": self.collect_steps, "budget": self.budget,
+                         "elapsed": self._now() if hasattr(self, "_t0") else self.elapsed,
+                         "last_log": self.last_log, "last_ckpt": self.grad_steps, "last_eval": self.last_eval,
+                         "acc": self._acc.detach().cpu().clone()},
+            "online": {k: v.detach().cpu().clone() for k, v in self.online.state_dict().items()},
+            "target": {k: v.detach().cpu().clone() for k, v in self.target.state_dict().items()},
+            "optimizer": self.optimizer.state_dict(),
+            "rng": {"policy": json.dumps(self.policy_rng.bit_generator.state),
+                    "buffer": json.dumps(self.buffer.rng.bit_generator.state),
+                    "torch": torch.get_rng_state()},
+            "env": env_state_dict(self.env),
+            "stats": [list(s) for s in self.stats],
+            "replay_file": replay_file,
+            "versions": {"torch": str(torch.__version__), "numpy": str(np.__version__), "python": platform.python_version()},
+        }
+
+    def save(self) -> Path | None:
+        if self.run_dir is None:
+            return None
+        folder = self.run_dir / "checkpoints"
+        step = self.grad_steps
+        replay_file = None
+        if self.cfg.save_replay:  # written first: a checkpoint never points to a replay file that is not there
+            replay_file = f"replay_{step:09d}.pt"
+            save_checkpoint(folder / replay_file, {"grad_steps": step, "buffer": self.buffer.state_dict()},
+                            REPLAY_FORMAT)
+        path = folder / f"ckpt_{step:09d}.pt"
+        save_checkpoint(path, self.state_body(replay_file), TRAIN_FORMAT)
+        self.last_ckpt = step
+        # prune: the newest keep_checkpoints periodic ones (the final one is always kept), newest replay only
+        periodic = [(s, p) for s, p in checkpoint_paths(self.run_dir) if s != self.cfg.total_gradient_steps]
+        for s, p in periodic[:-self.cfg.keep_checkpoints]:
+            if p != path:
+                p.unlink(missing_ok=True)
+        for p in folder.glob("replay_*.pt"):
+            if p.name != replay_file:
+                p.unlink(missing_ok=True)
+        return path
+
+    def load_body(self, body: dict, path: Path, load_replay: bool = True) -> None:
+        """Restore everything from a checkpoint body (see `resume`)."""
+        check_same_network(network_info(self.online), body["network"], path)
+        self.online.load_state_dict(body["online"])
+        self.target.load_state_dict(body["target"])
+        self.optimizer.load_state_dict(body["optimizer"])
+        c = body["counters"]
+        self.grad_steps, self.env_steps, self.transitions = int(c["grad_steps"]), int(c["env_steps"]), int(c["transitions"])
+        self.episodes, self.collect_steps, self.budget = int(c["episodes"]), int(c["collect_steps"]), float(c["budget"])
+        self.elapsed = float(c["elapsed"])
+        self.last_log, self.last_ckpt, self.last_eval = int(c["last_log"]), int(c["last_ckpt"]), int(c["last_eval"])
+        self._acc = c["acc"].clone().to(dtype=torch.float64, device=self.device)
+        self.policy_rng.bit_generator.state = json.loads(body["rng"]["policy"])
+        torch.set_rng_state(body["rng"]["torch"])
+        load_env_state(self.env, body["env"])
+        self.stats.clear()
+        for s in body["stats"]:
+            self.stats.append((float(s[0]), int(s[1]), int(s[2]), float(s[3])))
+        replay = body.get("replay_file")
+        if load_replay and replay:
+            rbody = load_checkpoint(path.parent / replay, REPLAY_FORMAT)
+            if int(rbody["grad_steps"]) != self.grad_steps:
+                raise CheckpointError(f"replay file {replay} is of gradient step {rbody['grad_steps']}, the "
+                                      f"checkpoint {path.name} of {self.grad_steps}")
+            self.buffer.load_state_dict(rbody["buffer"])
+        else:
+            # No replay: the buffer restarts empty and is refilled by the behaviour policy; the sampler
+            # continues from the recorded RNG state.
+            self.buffer.rng.bit_generator.state = json.loads(body["rng"]["buffer"])
+        self.resumed_from = str(path)
+
+
+def _sub_seed(seed: int, stream: int) -> np.random.SeedSequence:
+    return np.random.SeedSequence([int(seed), int(stream)])
+
+
+# ==============================================================================================
+# 5. Entry points
+# ==============================================================================================
+
+
+class RunFolder:
+    """The self-describing run folder: config.json, command.txt, git.json, metrics.csv, eval.csv, checkpoints/."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+
+    def create(self, cfg: TrainConfig, trainer: Trainer, argv=None) -> None:
+        if checkpoint_paths(self.path) or (self.path / "metrics.csv").exists():
+            raise FileExistsError(f"run folder {self.path} already holds a run; use --resume {self.path} or another --out")
+        self.path.mkdir(parents=True, exist_ok=True)
+        (self.path / "checkpoints").mkdir(exist_ok=True)
+        self.write_config(cfg, trainer)
+        with open(self.path / "command.txt", "w") as f:
+            f.write(_command_line(argv) + "\n")
+        with open(self.path / "git.json", "w") as f:
+            json.dump(git_info(), f, indent=2)
+
+    def write_config(self, cfg: TrainConfig, trainer: Trainer, resumes: list | None = None) -> None:
+        info = {
+            "train": cfg.to_dict(),
+            "world": asdict(trainer.world),
+            "network": {**network_info(trainer.online), "trainable_parameters": count_parameters(trainer.online)},
+            "replay_bytes_per_transition": trainer.buffer.bytes_per_transition,
+            "energy_scale": trainer.energy_scale,
+            "environment": {"python": platform.python_version(), "torch": str(torch.__version__), "numpy": str(np.__version__),
+                            "device": str(trainer.device), "torch_threads": torch.get_num_threads(),
+                            "platform": platform.platform(), "processor": platform.processor()},
+            "step_definitions": {
+                "env_step": "one synchronous step of one environment (all its active UAVs act)",
+                "transition": "one (s, a, r, s', done) of one active UAV",
+                "grad_step": "one Adam update on batch_size transitions + one soft target update",
+            },
+            "resumes": resumes or [],
+        }
+        tmp = self.path / ".config.json.tmp"
+        with open(tmp, "w") as f:
+            json.dump(info, f, indent=2, default=list)
+        os.replace(tmp, self.path / "config.json")
+
+
+def _command_line(argv=None) -> str:
+    line = shlex.join([sys.executable, *sys.argv])
+    if argv is not None:
+        line += "\n# argv of main_train: " + shlex.join(list(argv))
+    return line
+
+
+def train(cfg: TrainConfig, run_dir: str | Path | None = None, progress: bool | None = None, argv=None) -> Path:
+    """Train from scratch into `run_dir` (default runs/<timestamp>_<variant>_<penalty>); returns the folder."""
+    run_dir = Path(run_dir) if run_dir is not None else default_run_dir(cfg)
+    folder = RunFolder(run_dir)
+    if checkpoint_paths(run_dir) or (run_dir / "metrics.csv").exists():
+        raise FileExistsError(f"run folder {run_dir} already holds a run; use --resume {run_dir} or another --out")
+    trainer = Trainer(cfg, run_dir, progress)
+    folder.create(cfg, trainer, argv)
+    trainer.run()
+    return run_dir
+
+
+def resume(run_dir: str | Path, total_gradient_steps: int | None = None, progress: bool | None = None,
+           device: str | None = None, threads: int | None = None, argv=None) -> Path:
+    """Continue a (killed) run from its newest checkpoint; `total_gradient_steps` may extend it."""
+    run_dir = Path(run_dir)
+    path = latest_checkpoint(run_dir)
+    body = load_checkpoint(path, TRAIN_FORMAT)
+    cfg = config_from_dict(body["config"])
+    changes = {}
+    if total_gradient_steps is not None:
+        changes["total_gradient_steps"] = int(total_gradient_steps)
+    if device is not None:
+        changes["device"] = device
+    if threads is not None:
+        changes["threads"] = int(threads)
+    cfg = replace(cfg, **changes)
+    for stale in (run_dir / "checkpoints").glob(".*.tmp"):  # a write the killed process did not finish
+        stale.unlink(missing_ok=True)
+    trainer = Trainer(cfg, run_dir, progress)
+    trainer.load_body(body, path, load_replay=cfg.save_replay)
+    step = trainer.grad_steps
+    _truncate_csv(run_dir / "metrics.csv", step)
+    _truncate_csv(run_dir / "eval.csv", step)
+    prev = []
+    cfg_file = run_dir / "config.json"
+    if cfg_file.is_file():
+        try:
+            prev = json.loads(cfg_file.read_text()).get("resumes", [])
+        except (OSError, ValueError):
+            prev = []
+    prev.append({"from_checkpoint": path.name, "grad_step": step, "at": _dt.datetime.now().isoformat(timespec="seconds"),
+                 "changes": changes, "git": git_info(), "replay_restored": bool(cfg.save_replay and body.get("replay_file"))})
+    RunFolder(run_dir).write_config(cfg, trainer, prev)
+    with open(run_dir / "command.txt", "a") as f:
+        f.write(f"# resumed at gradient step {step} from {path.name}:\n{_command_line(argv)}\n")
+    trainer.run()
+    return run_dir

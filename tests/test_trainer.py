@@ -1,0 +1,223 @@
+"""agents.trainer: the DDQN math (Eq. 26-28, soft update), a smoke run's folder, and exact SIGKILL resume."""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from agents.config import PRESETS, TrainConfig, make_config
+from agents.policy import sample_actions, softmax_policy
+from agents.trainer import (EVAL_COLUMNS, METRICS_COLUMNS, TIMING_COLUMNS, ddqn_target, soft_update_, td_loss)
+
+ROOT = Path(__file__).resolve().parents[1]
+SMOKE_ARGS = ["--preset", "smoke", "--world", "tight", "--no-progress"]
+
+
+# ----------------------------------------------------------------------------------------------
+# Eq. 26-28 and the soft update on hand-made numbers
+# ----------------------------------------------------------------------------------------------
+
+
+def test_ddqn_target_uses_online_argmax_target_value_and_no_bootstrap_when_done():
+    reward = torch.tensor([1.0, -0.2, 0.5])
+    done = torch.tensor([False, False, True])
+    q_online = torch.tensor([[0.0, 5.0, 1.0],    # online picks action 1
+                             [3.0, 0.0, 2.0],    # online picks action 0
+                             [0.0, 0.0, 9.0]])   # done: ignored
+    q_target = torch.tensor([[10.0, 2.0, 30.0],  # target values action 1: 2 (not its own max 30)
+                             [-1.0, 7.0, 4.0],   # target values action 0: -1
+                             [100.0, 100.0, 100.0]])
+    y = ddqn_target(reward, done, q_online, q_target, gamma=0.95)
+    assert torch.allclose(y, torch.tensor([1.0 + 0.95 * 2.0, -0.2 + 0.95 * -1.0, 0.5]))
+
+
+def test_td_loss_is_mse_on_the_taken_action():
+    q = torch.tensor([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]])
+    action = torch.tensor([2, 0])
+    y = torch.tensor([0.0, 1.0])
+    loss, q_taken = td_loss(q, action, y)
+    assert torch.equal(q_taken, torch.tensor([3.0, 4.0]))
+    assert math.isclose(loss.item(), ((3 - 0) ** 2 + (4 - 1) ** 2) / 2)
+
+
+def test_softmax_policy_matches_eq_28():
+    q = torch.tensor([[0.1, 0.3, -0.2, 0.0, 0.25, 0.05], [1.0, 1.0, 1.0, 1.0, 1.0, 1.0]])
+    beta = 0.1
+    p = softmax_policy(q, beta)
+    direct = np.exp(q.double().numpy() / beta)
+    direct /= direct.sum(axis=1, keepdims=True)
+    assert np.allclose(p.numpy(), direct, atol=1e-12)
+    assert np.allclose(p[1].numpy(), 1 / 6)
+    # sampling follows the probabilities
+    rng = np.random.default_rng(0)
+    many = sample_actions(p[:1].repeat(20000, 1), rng)
+    freq = np.bincount(many, minlength=6) / len(many)
+    assert np.allclose(freq, direct[0], atol=0.015)
+
+
+def test_soft_update_moves_target_by_tau():
+    online, target = nn.Linear(3, 2), nn.Linear(3, 2)
+    before = [p.detach().clone() for p in target.parameters()]
+    soft_update_(target, online, 0.005)
+    for b, t, o in zip(before, target.parameters(), online.parameters()):
+        assert torch.allclose(t, 0.995 * b + 0.005 * o, atol=1e-7)
+
+
+# ----------------------------------------------------------------------------------------------
+# Presets
+# ----------------------------------------------------------------------------------------------
+
+
+def test_paper_preset_is_spec_section_10():
+    p = PRESETS["paper"]
+    assert (p.gamma, p.tau, p.lr, p.amsgrad, p.buffer_size, p.batch_size) == (0.95, 0.005, 3e-5, True, 50_000, 128)
+    assert (p.total_gradient_steps, p.temperature, p.prefill_fraction) == (3_000_000, 0.1, 0.5)
+    assert (p.gradient_steps_per_env_step, p.num_envs, p.precision, p.compile) == (1.0, 1, "fp32", False)
+    assert (p.variant, p.penalty, p.difficulty, p.world) == ("global_local+centering", "shortest_path", (1, 1), "paper")
+    assert (p.global_cell, p.local_size) == (3, 17)
+
+
+def test_presets_take_orthogonal_options_and_reject_unknown_names():
+    for name in PRESETS:
+        c = make_config(name, variant="centering", penalty="manhattan", difficulty=(2, 1), world="tight")
+        assert (c.preset, c.variant, c.penalty, c.difficulty, c.world) == (name, "centering", "manhattan", (2, 1), "tight")
+    with pytest.raises(ValueError, match="global_local\\+centering"):
+        make_config("paper", variant="nope")
+    with pytest.raises(ValueError, match="smoke"):
+        make_config("fast")
+    with pytest.raises(ValueError, match="shortest_path"):
+        make_config("paper", penalty="nope")
+    assert TrainConfig.__doc__ and all(PRESETS[n].preset == n for n in PRESETS)
+
+
+def test_cli_lists_valid_names_for_unknown_ones(capsys):
+    from agents.cli import main_train
+
+    for opt, bad, good in [("--preset", "fast", "smoke"), ("--variant", "x", "global_local+centering"),
+                           ("--penalty", "x", "manhattan"), ("--world", "x", "tight")]:
+        with pytest.raises(SystemExit):
+            main_train([opt, bad])
+        assert good in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------------------------
+# A smoke run end to end (subprocess), and a SIGKILLed run resumed
+# ----------------------------------------------------------------------------------------------
+
+
+def _cmd(*args):
+    return [sys.executable, "-m", "benchmark", "train", *args]
+
+
+def _env():
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """A smoke run to the end, and the same run SIGKILLed after its first checkpoint, both started
+    together (the smoke preset uses one thread each), then the killed one resumed."""
+    base = tmp_path_factory.mktemp("runs")
+    ref, killed = base / "ref", base / "killed"
+    p_ref = subprocess.Popen(_cmd(*SMOKE_ARGS, "--out", str(ref)), cwd=ROOT, env=_env(),
+                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    p_kill = subprocess.Popen(_cmd(*SMOKE_ARGS, "--out", str(killed)), cwd=ROOT, env=_env(),
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    first = killed / "checkpoints" / "ckpt_000000100.pt"
+    deadline = time.monotonic() + 120
+    while not first.exists() and p_kill.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.005)
+    alive = p_kill.poll() is None
+    p_kill.send_signal(signal.SIGKILL)
+    p_kill.wait()
+    out_ref = p_ref.communicate(timeout=300)[0].decode()
+    assert p_ref.returncode == 0, out_ref
+    assert alive and p_kill.returncode == -signal.SIGKILL, p_kill.stdout.read().decode()
+    final = f"ckpt_{PRESETS['smoke'].total_gradient_steps:09d}.pt"
+    assert not (killed / "checkpoints" / final).exists()
+    res = subprocess.run(_cmd("--resume", str(killed), "--no-progress"), cwd=ROOT, env=_env(),
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stdout + res.stderr
+    return ref, killed, final
+
+
+def _rows(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_smoke_run_writes_every_run_folder_file(runs):
+    ref, _, final = runs
+    for name in ("config.json", "command.txt", "git.json", "metrics.csv", "eval.csv", "policy.pt",
+                 f"checkpoints/{final}"):
+        assert (ref / name).is_file(), name
+    assert list((ref / "checkpoints").glob("replay_*.pt")), "the newest replay file is kept"
+    cfg = json.loads((ref / "config.json").read_text())
+    assert cfg["train"]["preset"] == "smoke" and cfg["train"]["world"] == "tight"
+    assert cfg["network"]["trainable_parameters"] == 1_175_302
+    assert "--preset smoke" in (ref / "command.txt").read_text()
+    git = json.loads((ref / "git.json").read_text())
+    assert set(git) >= {"commit", "dirty"}
+    rows = _rows(ref / "metrics.csv")
+    assert tuple(rows[0]) == METRICS_COLUMNS
+    steps = [int(r["grad_step"]) for r in rows]
+    assert steps == list(range(50, 301, 50))
+    assert all(math.isfinite(float(r["loss"])) for r in rows)
+    assert int(rows[-1]["episodes"]) > 0 and rows[-1]["exploration_rate"] != ""
+    ev = _rows(ref / "eval.csv")
+    assert tuple(ev[0]) == EVAL_COLUMNS and int(ev[-1]["grad_step"]) == 300
+
+
+def test_sigkill_resume_ends_with_the_same_parameters(runs):
+    """A run killed with SIGKILL after its first checkpoint and resumed equals the uninterrupted run
+    bit for bit: online and target networks, optimizer state, counters, and metrics.csv (timing
+    columns excepted)."""
+    from agents.checkpoint import load_checkpoint
+
+    ref, killed, final = runs
+    a = load_checkpoint(ref / "checkpoints" / final)
+    b = load_checkpoint(killed / "checkpoints" / final)
+    for net in ("online", "target"):
+        assert a[net].keys() == b[net].keys()
+        for k in a[net]:
+            assert torch.equal(a[net][k], b[net][k]), (net, k)
+    for pid, st in a["optimizer"]["state"].items():
+        for k, v in st.items():
+            assert torch.equal(v, b["optimizer"]["state"][pid][k]), (pid, k)
+    for k in ("grad_steps", "env_steps", "transitions", "episodes", "collect_steps", "budget"):
+        assert a["counters"][k] == b["counters"][k], k
+    assert a["rng"]["policy"] == b["rng"]["policy"] and a["rng"]["buffer"] == b["rng"]["buffer"]
+    ra, rb = _rows(ref / "metrics.csv"), _rows(killed / "metrics.csv")
+    assert [int(r["grad_step"]) for r in rb] == [int(r["grad_step"]) for r in ra]
+    for x, y in zip(ra, rb):
+        assert {k: v for k, v in x.items() if k not in TIMING_COLUMNS} == \
+               {k: v for k, v in y.items() if k not in TIMING_COLUMNS}
+    ea, eb = _rows(ref / "eval.csv"), _rows(killed / "eval.csv")
+    assert [{k: v for k, v in r.items() if k != "wall_s"} for r in ea] == \
+           [{k: v for k, v in r.items() if k != "wall_s"} for r in eb]
+    cfg = json.loads((killed / "config.json").read_text())
+    assert cfg["resumes"] and cfg["resumes"][0]["replay_restored"] is True
+    assert "# resumed at gradient step" in (killed / "command.txt").read_text()
+
+
+def test_resume_without_checkpoint_is_a_clear_error(tmp_path, capsys):
+    from agents.cli import main_train
+
+    (tmp_path / "empty").mkdir()
+    assert main_train(["--resume", str(tmp_path / "empty")]) == 2
+    assert "no checkpoint" in capsys.readouterr().err
+    assert main_train(["--resume", str(tmp_path / "missing")]) == 2
+    assert "does not exist" in capsys.readouterr().err
