@@ -127,3 +127,18 @@ def assert_results_equal(a, b, where=""):
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _one_torch_thread():
+    """One torch thread for the whole suite: on a shared 2-core machine two OpenMP threads stall
+    whenever another process holds a core (each parallel region waits for the descheduled thread)."""
+    try:
+        import torch
+    except ImportError:  # the world's tests run without torch
+        yield
+        return
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
