@@ -54,6 +54,8 @@ def build_train_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, default=None, help="total gradient steps (overrides the preset)")
     p.add_argument("--threads", type=int, default=None,
                    help="torch CPU threads (overrides the preset; 1 is more robust on a busy shared machine)")
+    p.add_argument("--record-every", type=int, default=None, metavar="K",
+                   help="record every K-th training episode to <run>/recordings/*.mcap (default 0: none)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (it is off anyway when not a TTY)")
     return p
 
@@ -66,7 +68,8 @@ def main_train(argv=None) -> int:
     from agents.trainer import resume, train
 
     if args.resume is not None:
-        fixed = {k: getattr(args, k) for k in ("preset", "variant", "penalty", "difficulty", "world", "seed", "out")}
+        fixed = {k: getattr(args, k) for k in ("preset", "variant", "penalty", "difficulty", "world", "seed", "out",
+                                               "record_every")}
         given = [f"--{k}" for k, v in fixed.items() if v is not None]
         if given:
             print(f"error: --resume continues the run with its recorded config; {', '.join(given)} cannot be "
@@ -83,7 +86,8 @@ def main_train(argv=None) -> int:
     try:
         cfg = make_config(args.preset or "paper", variant=args.variant, penalty=args.penalty,
                           difficulty=tuple(args.difficulty) if args.difficulty else None, world=args.world,
-                          seed=args.seed, device=args.device, total_gradient_steps=args.steps, threads=args.threads)
+                          seed=args.seed, device=args.device, total_gradient_steps=args.steps, threads=args.threads,
+                          record_every=args.record_every)
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

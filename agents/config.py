@@ -130,9 +130,14 @@ class TrainConfig:
     """Greedy-policy episodes of the final evaluation (and of each periodic one); 0 disables it."""
     eval_interval: int = 0
     """Greedy evaluation every this many gradient steps (0: only at the end)."""
+    record_every: int = 0
+    """Record every training episode whose stream index is a multiple of this to an MCAP file under
+    <run>/recordings/ (benchmark.recording; one file per session of the run); 0 records nothing."""
 
     def __post_init__(self):
         validate_variant(self.variant)
+        if self.record_every < 0:
+            raise ValueError(f"record_every={self.record_every} must be >= 0 (0 = no recording)")
         check_choice("penalty", self.penalty, PENALTIES)
         check_choice("world", self.world, tuple(WORLD_PRESETS))
         check_choice("precision", self.precision, PRECISIONS)

@@ -290,6 +290,7 @@ class Trainer:
         self.resumed_from: str | None = None
         self._checked_steps = 0
 
+        self.recorder = None          # benchmark.recording.Recorder when cfg.record_every > 0
         self._step_fn = (torch.compile(self._gradient_step, mode=cfg.compile_mode, dynamic=False)
                          if cfg.compile else self._gradient_step)
 
@@ -317,7 +318,10 @@ class Trainer:
             actions = sample_actions(softmax_policy(q, cfg.temperature), self.policy_rng)
         full = np.zeros((cfg.num_envs, self.num_uavs), dtype=np.int64)
         full[envs, uavs] = actions
-        _, result, finished = self.env.step(full)
+        prev = self.env.state
+        state, result, finished = self.env.step(full)
+        if self.recorder is not None:
+            self._record(prev, state, result, finished)
         # One transition per active UAV; no bootstrap past its last step (landed or crashed).
         done = (result.landed | result.crashed)[envs, uavs]
         self.buffer.add(envs, uavs, packed, energy, actions, result.reward[envs, uavs], done)
@@ -333,6 +337,39 @@ class Trainer:
                                    float(team_return[i])))
             self.episodes += len(finished.envs)
         return k
+
+    def _open_recorder(self) -> None:
+        """Record every cfg.record_every-th episode (by stream index) that starts from now on."""
+        from benchmark.recording import Recorder  # only when recording is asked for
+        folder = self.run_dir / "recordings"
+        folder.mkdir(parents=True, exist_ok=True)
+        meta = {"policy": {"name": "rtn-training", "variant": self.cfg.variant, "behaviour": "soft-max",
+                           "temperature": self.cfg.temperature},
+                "config": asdict(self.cfg), "seed": self.cfg.seed, "git": git_info(),
+                "from_gradient_step": self.grad_steps}
+        self.recorder = Recorder(folder / f"train_from_{self.grad_steps:09d}.mcap", meta)
+        self._recording = np.zeros(self.cfg.num_envs, dtype=bool)  # [E] env's current episode is recorded
+        state = self.env.state  # episodes already under way (after a resume) are not recorded
+        starting = np.flatnonzero((state.t == 0) & (state.episode_id % self.cfg.record_every == 0))
+        if starting.size:
+            self.recorder.begin(state, starting)
+            self._recording[starting] = True
+
+    def _record(self, prev, state, result, finished) -> None:
+        """Feed the recorder one collection step (VectorEnv auto-reset: end finished, begin new)."""
+        running = np.flatnonzero(self._recording & prev.active.any(axis=1))
+        self.recorder.step(prev, state, result, running, finished=finished)
+        if finished is None:
+            return
+        rows = np.flatnonzero(self._recording[finished.envs])
+        if rows.size:
+            self.recorder.end(finished.state.take(rows), finished.envs[rows],
+                              {k: v[rows] for k, v in finished.metrics.items()})
+        self._recording[finished.envs] = False
+        starting = finished.envs[state.episode_id[finished.envs] % self.cfg.record_every == 0]
+        if starting.size:
+            self.recorder.begin(state, starting)
+            self._recording[starting] = True
 
     # ------------------------------------------------------------------------------------------
     # one gradient step (compiled as a whole when cfg.compile)
@@ -375,6 +412,8 @@ class Trainer:
                    smoothing=0.05, desc="prefill" if self.grad_steps == 0 else "train")
         self._t0 = time.perf_counter()
         self._last_t, self._last_trans, self._last_grad = self._t0, self.transitions, self.grad_steps
+        if cfg.record_every and self.run_dir is not None:
+            self._open_recorder()
         try:
             while self.grad_steps < total:
                 filling = len(self.buffer) < self.prefill_target
@@ -397,6 +436,9 @@ class Trainer:
             self._finish(bar)
         finally:
             bar.close()
+            if self.recorder is not None:
+                self.recorder.close()
+                self.recorder = None
         return self.run_dir
 
     def _now(self) -> float:

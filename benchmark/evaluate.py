@@ -298,8 +298,12 @@ def _episodes_per_min(policy, config: WorldConfig, episodes: int, uavs: int, rep
     return statistics.median(rates)
 
 
-def _agent_steps_per_s(num_envs: int, uavs: int, iters: int, repeats: int) -> tuple[float, str]:
-    """Greedy Q-network inference over every active UAV of `num_envs` envs: agent-steps per second."""
+def _agent_steps_per_s(num_envs: int, uavs: int, iters: int, repeats: int,
+                       precision: str = "bf16") -> tuple[float, str]:
+    """Greedy Q-network inference over every active UAV of `num_envs` envs: agent-steps per second.
+
+    precision: that of the policy (RTNPolicy runs a checkpoint in its training precision; the `cpu`
+    preset trains in bf16, `paper` in fp32)."""
     import torch
     config = WorldConfig()
     state = reset(sample_episodes(0, np.arange(num_envs), config, num_uavs=uavs), config)
@@ -309,7 +313,7 @@ def _agent_steps_per_s(num_envs: int, uavs: int, iters: int, repeats: int) -> tu
     obs = observe(state, config)
     try:
         from agents.policy import RTNPolicy  # the real evaluation policy, when it exists
-        policy = RTNPolicy(net, {"variant": variant}, device="cpu")
+        policy = RTNPolicy(net, {"variant": variant, "precision": precision, "channels_last": True}, device="cpu")
     except (ImportError, TypeError, ValueError, KeyError):
         policy = None
     if policy is not None:
@@ -317,7 +321,7 @@ def _agent_steps_per_s(num_envs: int, uavs: int, iters: int, repeats: int) -> tu
 
         def once():
             policy.act(state, obs)
-        what = f"agents.policy.RTNPolicy.act (greedy, {variant}, random weights, cpu)"
+        what = f"agents.policy.RTNPolicy.act (greedy, {variant}, {precision}, random weights, cpu)"
     else:
         from agents.processing import process
         env, slot = np.nonzero(obs.active)
@@ -355,8 +359,9 @@ def bench_section(args) -> dict:
         "random_episodes_per_min": _episodes_per_min(RandomPolicy(0), config, episodes, uavs, repeats),
     }
     try:
-        rate, what = _agent_steps_per_s(num_envs, uavs, 2 if quick else 10, repeats)
+        rate, what = _agent_steps_per_s(num_envs, uavs, 2 if quick else 10, repeats, "bf16")
         out["eval_agent_steps_per_s"] = rate
+        out["eval_agent_steps_per_s_fp32"] = _agent_steps_per_s(num_envs, uavs, 2 if quick else 10, repeats, "fp32")[0]
     except ImportError as err:
         what = f"skipped: {err}"
     out["eval_config"] = {"baseline_episodes": episodes, "uavs": uavs, "world": "paper", "repeats": repeats,

@@ -129,10 +129,12 @@ def _env():
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     """A smoke run to the end, and the same run SIGKILLed after its first checkpoint, both started
-    together (the smoke preset uses one thread each), then the killed one resumed."""
+    together (the smoke preset uses one thread each), then the killed one resumed. The reference run
+    also records every 2nd training episode, so the parameter comparison shows recording changes
+    nothing of the training."""
     base = tmp_path_factory.mktemp("runs")
     ref, killed = base / "ref", base / "killed"
-    p_ref = subprocess.Popen(_cmd(*SMOKE_ARGS, "--out", str(ref)), cwd=ROOT, env=_env(),
+    p_ref = subprocess.Popen(_cmd(*SMOKE_ARGS, "--record-every", "2", "--out", str(ref)), cwd=ROOT, env=_env(),
                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     p_kill = subprocess.Popen(_cmd(*SMOKE_ARGS, "--out", str(killed)), cwd=ROOT, env=_env(),
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
@@ -179,6 +181,23 @@ def test_smoke_run_writes_every_run_folder_file(runs):
     assert int(rows[-1]["episodes"]) > 0 and rows[-1]["exploration_rate"] != ""
     ev = _rows(ref / "eval.csv")
     assert tuple(ev[0]) == EVAL_COLUMNS and int(ev[-1]["grad_step"]) == 300
+
+
+def test_training_records_every_kth_episode(runs):
+    """--record-every 2: episodes with an even stream index are in the run's MCAP, complete, and their
+    metrics rebuilt from the file equal the recorded summaries."""
+    from benchmark.recording import read_episodes, reconstruct_metrics
+
+    ref, _, _ = runs
+    files = sorted((ref / "recordings").glob("*.mcap"))
+    assert len(files) == 1
+    episodes = read_episodes(files[0])
+    assert len(episodes) >= 2
+    for ep in episodes:
+        assert ep.summary["episode_id"] % 2 == 0
+        for name, value in reconstruct_metrics(ep).items():
+            stored = ep.summary["metrics"][name]   # NaN is stored as null
+            assert (stored is None) if (isinstance(value, float) and math.isnan(value)) else stored == value, name
 
 
 def test_sigkill_resume_ends_with_the_same_parameters(runs):
