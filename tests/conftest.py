@@ -14,7 +14,7 @@ from dataclasses import fields
 import numpy as np
 import pytest
 
-from benchmark.env import EnvState, Scenario, WorldConfig, reset, step
+from benchmark.env import Action, EnvState, Scenario, WorldConfig, reset, step
 
 U = 6  # UAV slots of the default WorldConfig
 
@@ -142,3 +142,28 @@ def _one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
+
+
+class ScriptedPolicy:
+    """Slot i plays scripts[i][t] at episode step t (hover once the script ends)."""
+
+    name = "scripted"
+
+    def __init__(self, scripts):
+        self.scripts = scripts
+        self.calls = 0
+
+    def begin(self, state, envs):
+        pass
+
+    def act(self, state, obs):
+        self.calls += 1
+        out = np.zeros(state.active.shape, dtype=np.int64)
+        for e in range(state.num_envs):
+            t = int(state.t[e])
+            for i, script in enumerate(self.scripts):
+                out[e, i] = int(script[t]) if t < len(script) else int(Action.HOVER)
+        return out
+
+    def describe(self):
+        return {"name": self.name, "variant": "v", "checkpoint_sha256": "abc"}

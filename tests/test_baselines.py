@@ -14,33 +14,9 @@ from benchmark.env import Action, Scenario, WorldConfig, distance_fields, observ
 from benchmark.evaluate import evaluate, run_episodes
 from benchmark.policy import Policy
 from benchmark.registry import POLICY_NAMES, make_policy
+from conftest import ScriptedPolicy
 
 A = Action
-
-
-class ScriptedPolicy:
-    """Slot i plays scripts[i][t] at episode step t (hover once the script ends)."""
-
-    name = "scripted"
-
-    def __init__(self, scripts):
-        self.scripts = scripts
-        self.calls = 0
-
-    def begin(self, state, envs):
-        pass
-
-    def act(self, state, obs):
-        self.calls += 1
-        out = np.zeros(state.active.shape, dtype=np.int64)
-        for e in range(state.num_envs):
-            t = int(state.t[e])
-            for i, script in enumerate(self.scripts):
-                out[e, i] = int(script[t]) if t < len(script) else int(A.HOVER)
-        return out
-
-    def describe(self):
-        return {"name": self.name, "variant": "v", "checkpoint_sha256": "abc"}
 
 
 class Trajectory:

@@ -13,31 +13,9 @@ from baselines.random_policy import RandomPolicy
 from benchmark.env import Action, Scenario, WorldConfig
 from benchmark.evaluate import COLUMNS, evaluate, main_evaluate, run_episodes, summarize
 from benchmark.registry import POLICY_NAMES
+from conftest import ScriptedPolicy
 
 A = Action
-
-
-class ScriptedPolicy:
-    """Slot i plays scripts[i][t] at episode step t (hover once the script ends)."""
-
-    name = "scripted"
-
-    def __init__(self, scripts):
-        self.scripts = scripts
-
-    def begin(self, state, envs):
-        pass
-
-    def act(self, state, obs):
-        out = np.zeros(state.active.shape, dtype=np.int64)
-        for e in range(state.num_envs):
-            t = int(state.t[e])
-            for i, script in enumerate(self.scripts):
-                out[e, i] = int(script[t]) if t < len(script) else int(A.HOVER)
-        return out
-
-    def describe(self):
-        return {"name": self.name}
 
 
 class SpyPolicy:
