@@ -9,6 +9,7 @@ COMMANDS = {
     "bench": ("benchmark.bench", "speed figures as one JSON object"),
     "params": ("agents.cli", "trainable-parameter counts of the four map-processing variants"),
     "train": ("agents.cli", "train an RTN-Explorer (DDQN) agent"),
+    "curves": ("agents.curves", "draw a training run's learning curve (PNG)"),
     "evaluate": ("benchmark.evaluate", "evaluate a policy on seeded episodes"),
     "replay": ("benchmark.recording", "convert an MCAP recording to Rerun"),
     "recover": ("benchmark.recording", "salvage a truncated MCAP recording"),

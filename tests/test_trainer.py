@@ -240,3 +240,13 @@ def test_resume_without_checkpoint_is_a_clear_error(tmp_path, capsys):
     assert "no checkpoint" in capsys.readouterr().err
     assert main_train(["--resume", str(tmp_path / "missing")]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_learning_curve_is_drawn_from_the_run_folder(runs, tmp_path):
+    from agents.curves import main as curves_main, plot_run
+
+    ref, _, _ = runs
+    a, b = plot_run(ref, tmp_path / "a.png"), plot_run(ref, tmp_path / "b.png")
+    assert a.read_bytes() == b.read_bytes() and a.stat().st_size > 10_000
+    with pytest.raises(SystemExit):
+        curves_main([str(tmp_path)])   # no metrics.csv there
