@@ -127,15 +127,14 @@ def _state_from_tensors(d: dict | None) -> EnvState | None:
 def env_state_dict(env: VectorEnv) -> dict:
     """Everything a VectorEnv needs to continue its episode streams exactly (state mid-episode,
     the pre-generated next episodes, per-environment episode counters)."""
-    return {"next": torch.from_numpy(env._next.copy()), "stale": torch.from_numpy(env._stale.copy()),
-            "state": _state_to_tensors(env.state), "ahead": _state_to_tensors(env._ahead)}
+    d = env.state_dict()
+    return {"next": torch.from_numpy(d["next"]), "stale": torch.from_numpy(d["stale"]),
+            "state": _state_to_tensors(d["state"]), "ahead": _state_to_tensors(d["ahead"])}
 
 
 def load_env_state(env: VectorEnv, d: dict) -> None:
-    env._next = d["next"].numpy().astype(np.int64).copy()
-    env._stale = d["stale"].numpy().astype(bool).copy()
-    env.state = _state_from_tensors(d["state"])
-    env._ahead = _state_from_tensors(d["ahead"])
+    env.load_state_dict({"next": d["next"].numpy(), "stale": d["stale"].numpy(),
+                         "state": _state_from_tensors(d["state"]), "ahead": _state_from_tensors(d["ahead"])})
 
 
 def git_info(root: Path | None = None) -> dict:

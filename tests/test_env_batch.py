@@ -269,3 +269,23 @@ def test_no_auto_reset_reports_each_finished_episode_once():
         if fin is not None:
             reported += fin.episode_ids.tolist()
     assert sorted(reported) == [0, 1]
+
+
+def test_vector_env_state_dict_continues_the_streams_exactly():
+    """A VectorEnv restored from another's state_dict steps exactly like the original."""
+    config = WorldConfig(energy_range=(5, 12))
+    rng = np.random.default_rng(3)
+    a = VectorEnv(4, config, seed=9)
+    a.reset()
+    for _ in range(20):
+        a.step(rng.integers(0, 6, size=(4, 6)))
+    b = VectorEnv(4, config, seed=9)
+    b.load_state_dict(a.state_dict())
+    for _ in range(40):
+        act = rng.integers(0, 6, size=(4, 6))
+        sa, ra, _ = a.step(act)
+        sb, rb, _ = b.step(act)
+        assert_states_equal(sa, sb)
+        np.testing.assert_array_equal(ra.reward, rb.reward)
+    with pytest.raises(ValueError, match="environments"):
+        VectorEnv(3, config, seed=9).load_state_dict(a.state_dict())

@@ -8,7 +8,7 @@ because a UAV's last step never bootstraps.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -16,8 +16,6 @@ from .config import WorldConfig, check_difficulty
 from .core import StepResult, reset, step
 from .maps import sample_episodes
 from .metrics import episode_metrics
-from dataclasses import fields
-
 from .state import STEP_FIELDS, EnvState, put_states
 
 ALL_FIELDS = frozenset(f.name for f in fields(EnvState))
@@ -63,6 +61,24 @@ class VectorEnv:
         self._stale = np.zeros(self.num_envs, dtype=bool)
         self.refill_batch = max(1, min(16, self.num_envs // 4))
         """Regenerate look-ahead episodes once this many have been used (batches of maps are cheaper)."""
+
+    def state_dict(self) -> dict:
+        """Everything needed to continue the episode streams exactly: the states mid-episode, the
+        look-ahead episodes, and the per-environment episode counters (copies, numpy)."""
+        every = np.arange(self.num_envs)
+        copy = lambda st: None if st is None else st.take(every)  # noqa: E731 (the look-ahead is updated in place)
+        return {"next": self._next.copy(), "stale": self._stale.copy(), "state": copy(self.state),
+                "ahead": copy(self._ahead)}
+
+    def load_state_dict(self, d: dict) -> None:
+        """Restore what `state_dict` returned (the same number of environments)."""
+        nxt = np.asarray(d["next"], dtype=np.int64)
+        if nxt.shape != (self.num_envs,):
+            raise ValueError(f"state_dict holds {nxt.shape[0]} environments; this VectorEnv has {self.num_envs}")
+        self._next = nxt.copy()
+        self._stale = np.asarray(d["stale"], dtype=bool).copy()
+        every = np.arange(self.num_envs)
+        self.state, self._ahead = (None if d[k] is None else d[k].take(every) for k in ("state", "ahead"))
 
     def _episode_id(self, envs: np.ndarray) -> np.ndarray:
         return self.first_episode + envs + self._next[envs] * self.stride
