@@ -58,6 +58,41 @@ def bench_env(num_envs: int = 64, num_uavs: int = 4, steps: int = 2000, repeats:
     }
 
 
+def bench_record(episodes: int = 16, num_uavs: int = 4, repeats: int = 5, seed: int = 0) -> dict:
+    """Cost of MCAP recording in an evaluation: the `frontier` baseline on `episodes` batched episodes,
+    with and without a `Recorder`. The network policy is slower than `frontier`, so its relative
+    overhead is smaller than this one."""
+    import tempfile
+    from pathlib import Path
+
+    from .env import sample_episodes
+    from .evaluate import run_episodes
+    from .recording import Recorder
+    from .registry import make_policy
+
+    config = WorldConfig()
+    batch = sample_episodes(seed, np.arange(episodes), config, num_uavs=num_uavs)
+    plain, recorded, sizes = [], [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for r in range(repeats + 1):  # the first round warms up
+            t0 = time.perf_counter()
+            run_episodes(make_policy("frontier"), batch, config)
+            t1 = time.perf_counter()
+            path = Path(tmp) / f"r{r}.mcap"
+            with Recorder(path, {"bench": "record"}) as rec:
+                _, metrics = run_episodes(make_policy("frontier"), batch, config, recorder=rec)
+            t2 = time.perf_counter()
+            if r:
+                plain.append(t1 - t0)
+                recorded.append(t2 - t1)
+                sizes.append(path.stat().st_size)
+    p, q = statistics.median(plain), statistics.median(recorded)
+    return {"record_overhead_percent": 100 * (q - p) / p,
+            "record_bytes_per_episode": statistics.median(sizes) / episodes,
+            "record_config": {"policy": "frontier", "episodes": episodes, "uavs": num_uavs,
+                              "mean_steps": float(np.mean(metrics["steps"])), "repeats": repeats}}
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmark bench", description=__doc__)
     parser.add_argument("--json", action="store_true", help="print one JSON object (default: also one)")
@@ -65,7 +100,8 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=5, help="timed repeats per figure (median reported)")
     parser.add_argument("--quick", action="store_true", help="short runs (smoke test of the benchmark itself)")
     args = parser.parse_args(argv)
-    sections = {"env": lambda a: bench_env(steps=200 if a.quick else 2000, repeats=a.repeats)}
+    sections = {"env": lambda a: bench_env(steps=200 if a.quick else 2000, repeats=a.repeats),
+                "record": lambda a: bench_record(episodes=4 if a.quick else 16, repeats=1 if a.quick else a.repeats)}
     sections.update({name: (lambda a, ref=ref: _load(ref)(a)) for name, ref in SECTIONS.items()})
     wanted = args.only if args.only else list(sections)
     unknown = [w for w in wanted if w not in sections]
