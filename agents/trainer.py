@@ -578,12 +578,18 @@ class Trainer:
         for s in body["stats"]:
             self.stats.append((float(s[0]), int(s[1]), int(s[2]), float(s[3])))
         replay = body.get("replay_file")
+        if load_replay and replay and not (path.parent / replay).exists():
+            # e.g. a run folder committed without its (large) replay file: resume, inexactly
+            print(f"warning: {path.parent / replay} is missing; the replay buffer restarts empty and is "
+                  "refilled by the behaviour policy, so the run is no longer exact", file=sys.stderr)
+            replay = None
         if load_replay and replay:
             rbody = load_checkpoint(path.parent / replay, REPLAY_FORMAT)
             if int(rbody["grad_steps"]) != self.grad_steps:
                 raise CheckpointError(f"replay file {replay} is of gradient step {rbody['grad_steps']}, the "
                                       f"checkpoint {path.name} of {self.grad_steps}")
             self.buffer.load_state_dict(rbody["buffer"])
+            self.replay_restored = True
         else:
             # No replay: the buffer restarts empty and is refilled by the behaviour policy; the sampler
             # continues from the recorded RNG state.
@@ -689,7 +695,7 @@ def resume(run_dir: str | Path, total_gradient_steps: int | None = None, progres
         except (OSError, ValueError):
             prev = []
     prev.append({"from_checkpoint": path.name, "grad_step": step, "at": _dt.datetime.now().isoformat(timespec="seconds"),
-                 "changes": changes, "git": git_info(), "replay_restored": bool(cfg.save_replay and body.get("replay_file"))})
+                 "changes": changes, "git": git_info(), "replay_restored": bool(getattr(trainer, "replay_restored", False))})
     RunFolder(run_dir).write_config(cfg, trainer, prev)
     with open(run_dir / "command.txt", "a") as f:
         f.write(f"# resumed at gradient step {step} from {path.name}:\n{_command_line(argv)}\n")

@@ -250,3 +250,21 @@ def test_learning_curve_is_drawn_from_the_run_folder(runs, tmp_path):
     assert a.read_bytes() == b.read_bytes() and a.stat().st_size > 10_000
     with pytest.raises(SystemExit):
         curves_main([str(tmp_path)])   # no metrics.csv there
+
+
+def test_resume_without_the_replay_file_refills_and_warns(runs, tmp_path):
+    """A run folder copied without its replay file (as committed under results/runs/) still resumes:
+    the buffer is refilled by the behaviour policy, with a warning that the run is no longer exact."""
+    import shutil
+
+    ref, _, _ = runs
+    copy = tmp_path / "copy"
+    shutil.copytree(ref, copy)
+    for f in (copy / "checkpoints").glob("replay_*.pt"):
+        f.unlink()
+    out = subprocess.run(_cmd("--resume", str(copy), "--steps", "320", "--no-progress"), cwd=ROOT, env=_env(),
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert "replay buffer restarts empty" in out.stderr
+    assert (copy / "checkpoints" / "ckpt_000000320.pt").is_file()
+    assert json.loads((copy / "config.json").read_text())["resumes"][-1]["replay_restored"] is False
