@@ -56,8 +56,42 @@ def build_train_parser() -> argparse.ArgumentParser:
                    help="torch CPU threads (overrides the preset; 1 is more robust on a busy shared machine)")
     p.add_argument("--record-every", type=int, default=None, metavar="K",
                    help="record every K-th training episode to <run>/recordings/*.mcap (default 0: none)")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", dest="overrides",
+                   help="override any TrainConfig field of the preset, e.g. --set temperature=1.0 (repeatable; "
+                        "the run folder's config.json records the result)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (it is off anyway when not a TTY)")
     return p
+
+
+def parse_overrides(items) -> dict:
+    """["temperature=1.0", "compile=true", ...] -> typed {field: value} for `make_config`.
+
+    Values are parsed by the field's type (bool: true/false/1/0; tuples: comma-separated ints)."""
+    from dataclasses import fields
+    from agents.config import TrainConfig
+
+    types = {f.name: type(getattr(PRESETS["paper"], f.name)) for f in fields(TrainConfig)}
+    out = {}
+    for item in items:
+        name, sep, raw = item.partition("=")
+        if not sep:
+            raise ValueError(f"--set {item!r}: expected FIELD=VALUE")
+        if name not in types:
+            raise ValueError(f"--set {name}: unknown TrainConfig field; valid: {', '.join(sorted(types))}")
+        kind = types[name]
+        try:
+            if kind is bool:
+                if raw.lower() not in ("true", "false", "1", "0"):
+                    raise ValueError(raw)
+                value = raw.lower() in ("true", "1")
+            elif kind is tuple:
+                value = tuple(int(v) for v in raw.split(","))
+            else:
+                value = kind(raw)
+        except ValueError:
+            raise ValueError(f"--set {name}={raw!r}: not a valid {kind.__name__}") from None
+        out[name] = value
+    return out
 
 
 def main_train(argv=None) -> int:
@@ -70,7 +104,7 @@ def main_train(argv=None) -> int:
     if args.resume is not None:
         fixed = {k: getattr(args, k) for k in ("preset", "variant", "penalty", "difficulty", "world", "seed", "out",
                                                "record_every")}
-        given = [f"--{k}" for k, v in fixed.items() if v is not None]
+        given = [f"--{k}" for k, v in fixed.items() if v is not None] + (["--set"] if args.overrides else [])
         if given:
             print(f"error: --resume continues the run with its recorded config; {', '.join(given)} cannot be "
                   "changed (only --steps, --device, --threads, --no-progress)", file=sys.stderr)
@@ -84,10 +118,13 @@ def main_train(argv=None) -> int:
         print(f"run folder: {out}")
         return 0
     try:
-        cfg = make_config(args.preset or "paper", variant=args.variant, penalty=args.penalty,
-                          difficulty=tuple(args.difficulty) if args.difficulty else None, world=args.world,
-                          seed=args.seed, device=args.device, total_gradient_steps=args.steps, threads=args.threads,
-                          record_every=args.record_every)
+        options = parse_overrides(args.overrides)
+        flags = dict(variant=args.variant, penalty=args.penalty,
+                     difficulty=tuple(args.difficulty) if args.difficulty else None, world=args.world,
+                     seed=args.seed, device=args.device, total_gradient_steps=args.steps, threads=args.threads,
+                     record_every=args.record_every)
+        options.update({k: v for k, v in flags.items() if v is not None})  # named flags win over --set
+        cfg = make_config(args.preset or "paper", **options)
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

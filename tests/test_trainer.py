@@ -111,6 +111,27 @@ def test_cli_lists_valid_names_for_unknown_ones(capsys):
         assert good in capsys.readouterr().err
 
 
+def test_set_overrides_are_typed_by_the_field_and_checked():
+    from agents.cli import parse_overrides
+
+    got = parse_overrides(["temperature=1.5", "compile=true", "num_envs=8", "difficulty=2,1", "precision=bf16"])
+    assert got == {"temperature": 1.5, "compile": True, "num_envs": 8, "difficulty": (2, 1), "precision": "bf16"}
+    assert type(got["num_envs"]) is int
+    for bad, needle in [("temperature", "FIELD=VALUE"), ("nope=1", "unknown TrainConfig field"),
+                        ("num_envs=1.5", "not a valid int"), ("compile=maybe", "not a valid bool")]:
+        with pytest.raises(ValueError, match=needle):
+            parse_overrides([bad])
+
+
+def test_cli_set_reaches_the_config_and_is_refused_on_resume(capsys, tmp_path):
+    from agents.cli import main_train
+
+    assert main_train(["--preset", "smoke", "--set", "temperature=0", "--out", str(tmp_path / "r")]) == 2
+    assert "temperature=0.0 must be > 0" in capsys.readouterr().err
+    assert main_train(["--resume", str(tmp_path), "--set", "temperature=1"]) == 2
+    assert "--set" in capsys.readouterr().err
+
+
 # ----------------------------------------------------------------------------------------------
 # A smoke run end to end (subprocess), and a SIGKILLed run resumed
 # ----------------------------------------------------------------------------------------------
