@@ -13,6 +13,7 @@ COMMANDS = {
     "evaluate": ("benchmark.evaluate", "evaluate a policy on seeded episodes"),
     "replay": ("benchmark.recording", "convert an MCAP recording to Rerun"),
     "recover": ("benchmark.recording", "salvage a truncated MCAP recording"),
+    "diagnose": ("agents.diagnose", "landing probe: would a trained agent land if it were home?"),
     "sweep": ("benchmark.sweep", "train and evaluate a grid of configurations"),
 }
 
