@@ -21,7 +21,7 @@ from agents.network import QNetwork
 from agents.processing import (DEFAULT_GLOBAL_CELL, DEFAULT_LOCAL_SIZE, ENERGY_SCALE, PackedView, process_packed,
                                quantize_maps, views_to_float)
 
-__all__ = ["RTNPolicy", "resolve_device", "autocast", "pack_active", "batched_q", "softmax_policy",
+__all__ = ["RTNPolicy", "resolve_device", "autocast", "pack_active", "landing_available", "batched_q", "softmax_policy",
            "sample_actions", "world_energy_scale"]
 
 
@@ -68,6 +68,14 @@ def pack_active(obs, variant: str, g: int = DEFAULT_GLOBAL_CELL, l: int = DEFAUL
     packed = process_packed(per_uav, pos, variant, g, l, energy_scale=energy_scale, check=check)
     energy = np.ascontiguousarray(obs.energy[envs, uavs], dtype=np.float32)
     return envs, uavs, packed, energy
+
+
+def landing_available(obs, envs: np.ndarray, uavs: np.ndarray) -> np.ndarray:
+    """[k] bool: UAV (envs[i], uavs[i]) is on a landing-zone cell (observation channel 2), i.e. "land"
+    is in its action set (Eq. 5)."""
+    x = obs.position[envs, uavs, 0]
+    y = obs.position[envs, uavs, 1]
+    return obs.maps[envs, 2, y, x] > 0.5
 
 
 def batched_q(net: torch.nn.Module, packed: Sequence[PackedView], energy: np.ndarray, variant: str, *,
@@ -206,6 +214,10 @@ class RTNPolicy:
         e, u = obs.active.shape
         actions = np.zeros((e, u), dtype=np.int64)
         envs, uavs, q = self.q_values(obs)
+        if len(envs) and self.config.get("action_mask", False):  # Eq. 5: land only on the landing zone
+            ok = torch.from_numpy(landing_available(obs, envs, uavs))
+            q = q.clone()
+            q[:, 5] = q[:, 5].masked_fill(~ok, float("-inf"))
         if len(envs):
             if self.greedy:
                 actions[envs, uavs] = q.argmax(dim=1).numpy()

@@ -54,6 +54,8 @@ class Batch(NamedTuple):
     next_energy: torch.Tensor
     index: torch.Tensor
     next_index: torch.Tensor
+    next_land_ok: torch.Tensor | None = None
+    """bool [B]: "land" is available at s' (Eq. 5); None unless the buffer stores it (action_mask)."""
 
 
 def bytes_per_transition(variant: str, map_size: int = 32, channels: int = 6,
@@ -77,7 +79,7 @@ class ReplayBuffer:
 
     def __init__(self, capacity: int, variant: str, num_envs: int, num_uavs: int, map_size: int = 32,
                  channels: int = 6, g: int = DEFAULT_GLOBAL_CELL, l: int = DEFAULT_LOCAL_SIZE, seed: int = 0,
-                 device: str | torch.device = "cpu", energy_scale: int = ENERGY_SCALE):
+                 device: str | torch.device = "cpu", energy_scale: int = ENERGY_SCALE, store_land_ok: bool = False):
         self.variant = validate_variant(variant)
         self.capacity = int(capacity)
         self.num_envs, self.num_uavs = int(num_envs), int(num_uavs)
@@ -96,6 +98,8 @@ class ReplayBuffer:
         self.reward = torch.zeros(n, dtype=torch.float32)
         self.done = torch.zeros(n, dtype=torch.bool)
         self.next = torch.full((n,), -1, dtype=torch.int32)
+        # one more byte per slot only for the action-mask option (agents.config.TrainConfig.action_mask)
+        self.land_ok = torch.zeros(n, dtype=torch.bool) if store_land_ok else None
         self.pending = np.full((self.num_envs, self.num_uavs), -1, dtype=np.int64)
         self.pos = 0        # next slot to write
         self.size = 0       # filled slots
@@ -112,6 +116,8 @@ class ReplayBuffer:
     def nbytes(self) -> int:
         """Bytes of the allocated storage (capacity x bytes_per_transition)."""
         tensors = [*self.binary, *self.energy_maps, self.scalar, self.action, self.reward, self.done, self.next]
+        if self.land_ok is not None:
+            tensors.append(self.land_ok)
         return sum(t.numel() * t.element_size() for t in tensors)
 
     def __len__(self) -> int:
@@ -119,12 +125,13 @@ class ReplayBuffer:
 
     # ------------------------------------------------------------------------------------------
     def add(self, envs: np.ndarray, uavs: np.ndarray, views: Sequence[PackedView], energy, action, reward,
-            done) -> np.ndarray:
+            done, land_ok=None) -> np.ndarray:
         """Store the k transitions of one collection step; returns their slots [k].
 
         envs, uavs: [k] the (environment, UAV slot) of each transition, each pair at most once; views:
         `process_packed` of their states (batch k); energy [k] own energy / 450; action [k]; reward [k];
-        done [k] (landed or crashed in this step). Every pending transition of the previous step is
+        done [k] (landed or crashed in this step); land_ok [k] bool ("land" available in s, Eq. 5), required
+        when the buffer stores it and ignored otherwise. Every pending transition of the previous step is
         linked to the same UAV's transition here, which must be present.
         """
         envs = np.asarray(envs, dtype=np.int64)
@@ -147,6 +154,10 @@ class ReplayBuffer:
         self.action[st] = torch.as_tensor(np.asarray(action).astype(np.uint8))
         self.reward[st] = torch.as_tensor(np.asarray(reward, dtype=np.float32))
         self.done[st] = torch.from_numpy(done_np)
+        if self.land_ok is not None:
+            if land_ok is None:
+                raise ValueError("this buffer stores land_ok (action_mask); add() needs it")
+            self.land_ok[st] = torch.from_numpy(np.asarray(land_ok, dtype=bool))
         self.next[st] = torch.from_numpy(np.where(done_np, slots, -1).astype(np.int32))
         prev = self.pending[envs, uavs]
         linked = prev >= 0
@@ -199,6 +210,7 @@ class ReplayBuffer:
             next_energy=sc[b:],
             index=it,
             next_index=nt,
+            next_land_ok=None if self.land_ok is None else self.land_ok.index_select(0, nt).to(dev, non_blocking=True),
         )
 
     def sample(self, batch_size: int) -> Batch:
@@ -229,6 +241,7 @@ class ReplayBuffer:
             "size": self.size,
             "added": self.added,
             "rng": json.dumps(self.rng.bit_generator.state),
+            **({} if self.land_ok is None else {"land_ok": self.land_ok[:n].clone()}),
         }
 
     def load_state_dict(self, d: dict) -> None:
@@ -244,6 +257,10 @@ class ReplayBuffer:
         for name in ("scalar", "action", "reward", "done", "next"):
             getattr(self, name)[:n] = d[name]
         self.next[n:] = -1
+        if self.land_ok is not None:
+            if "land_ok" not in d:
+                raise ValueError("replay state has no land_ok (saved without action_mask); this buffer needs it")
+            self.land_ok[:n] = d["land_ok"]
         self.pending = d["pending"].numpy().astype(np.int64).copy()
         self.pos, self.size, self.added = int(d["pos"]), n, int(d["added"])
         self.rng.bit_generator.state = json.loads(d["rng"])

@@ -56,7 +56,7 @@ from agents.checkpoint import (REPLAY_FORMAT, TRAIN_FORMAT, CheckpointError, che
                                latest_checkpoint, load_checkpoint, network_info, save_checkpoint, export_policy)
 from agents.config import TrainConfig, config_from_dict
 from agents.network import QNetwork, count_parameters
-from agents.policy import (RTNPolicy, autocast, batched_q, pack_active, resolve_device, sample_actions,
+from agents.policy import (RTNPolicy, autocast, batched_q, landing_available, pack_active, resolve_device, sample_actions,
                            softmax_policy, world_energy_scale)
 from agents.processing import views_to_float
 from agents.replay import ReplayBuffer
@@ -82,6 +82,18 @@ def ddqn_target(reward: torch.Tensor, done: torch.Tensor, q_next_online: torch.T
     best = q_next_online.argmax(dim=1, keepdim=True)
     value = q_next_target.gather(1, best).squeeze(1)
     return reward + gamma * (~done).to(value.dtype) * value
+
+
+LAND = 5  # the land action (SPEC section 3)
+
+
+def mask_unavailable(q: torch.Tensor, land_ok: torch.Tensor | None) -> torch.Tensor:
+    """Eq. 5: q [B, A] with Q(land) set to -inf where land_ok [B] is False (None: q unchanged)."""
+    if land_ok is None:
+        return q
+    q = q.clone()
+    q[:, LAND] = q[:, LAND].masked_fill(~land_ok, float("-inf"))
+    return q
 
 
 def td_loss(q: torch.Tensor, action: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -268,7 +280,7 @@ class Trainer:
         # --- replay buffer and the two numpy Generators (behaviour policy, sampler)
         self.buffer = ReplayBuffer(cfg.buffer_size, cfg.variant, cfg.num_envs, self.num_uavs, map_size=self.world.size,
                                    g=cfg.global_cell, l=cfg.local_size, seed=_sub_seed(cfg.seed, 2), device=self.device,
-                                   energy_scale=self.energy_scale)
+                                   energy_scale=self.energy_scale, store_land_ok=cfg.action_mask)
         self.policy_rng = np.random.default_rng(_sub_seed(cfg.seed, 1))
         self.prefill_target = int(cfg.prefill_fraction * cfg.buffer_size)
 
@@ -307,13 +319,21 @@ class Trainer:
         envs, uavs, packed, energy = pack_active(obs, cfg.variant, cfg.global_cell, cfg.local_size,
                                                  self.energy_scale, check=check)
         k = len(envs)
+        land_ok = landing_available(obs, envs, uavs) if cfg.action_mask else None
         if random_actions:  # replay prefill [ancestor]
-            actions = self.policy_rng.integers(0, NUM_ACTIONS, size=k)
+            if land_ok is None:
+                actions = self.policy_rng.integers(0, NUM_ACTIONS, size=k)
+            else:  # uniform over the available actions (Eq. 5)
+                avail = np.ones((k, NUM_ACTIONS), dtype=np.float64)
+                avail[:, LAND] = land_ok
+                actions = sample_actions(avail / avail.sum(1, keepdims=True), self.policy_rng)
         else:  # Eq. 28: soft-max over Q / beta, one batched forward for all active UAVs
             q = batched_q(self.online, packed, energy, cfg.variant, g=cfg.global_cell,
                           energy_scale=self.energy_scale, device=self.device,
                           precision=cfg.precision, channels_last=cfg.channels_last, pad=cfg.inference_pad,
                           max_rows=cfg.num_envs * self.num_uavs)
+            if land_ok is not None:
+                q = mask_unavailable(q, torch.from_numpy(land_ok))
             actions = sample_actions(softmax_policy(q, cfg.temperature), self.policy_rng)
         full = np.zeros((cfg.num_envs, self.num_uavs), dtype=np.int64)
         full[envs, uavs] = actions
@@ -323,7 +343,7 @@ class Trainer:
             self._record(prev, state, result, finished)
         # One transition per active UAV; no bootstrap past its last step (landed or crashed).
         done = (result.landed | result.crashed)[envs, uavs]
-        self.buffer.add(envs, uavs, packed, energy, actions, result.reward[envs, uavs], done)
+        self.buffer.add(envs, uavs, packed, energy, actions, result.reward[envs, uavs], done, land_ok=land_ok)
         self.collect_steps += 1
         self.env_steps += cfg.num_envs
         self.transitions += k
@@ -373,7 +393,7 @@ class Trainer:
     # ------------------------------------------------------------------------------------------
     # one gradient step (compiled as a whole when cfg.compile)
     # ------------------------------------------------------------------------------------------
-    def _gradient_step(self, views, energy, action, reward, done, next_views, next_energy):
+    def _gradient_step(self, views, energy, action, reward, done, next_views, next_energy, next_land_ok=None):
         cfg = self.cfg
         s = views_to_float(views, cfg.variant, cfg.global_cell, energy_scale=self.energy_scale)
         s2 = views_to_float(next_views, cfg.variant, cfg.global_cell, energy_scale=self.energy_scale)
@@ -382,7 +402,7 @@ class Trainer:
             s2 = tuple(x.contiguous(memory_format=torch.channels_last) for x in s2)
         with autocast(self.device, cfg.precision):
             with torch.no_grad():
-                q_next_online = self.online(s2, next_energy).float()
+                q_next_online = mask_unavailable(self.online(s2, next_energy).float(), next_land_ok)
                 q_next_target = self.target(s2, next_energy).float()
                 y = ddqn_target(reward, done, q_next_online, q_next_target, cfg.gamma)
             q = self.online(s, energy).float()
@@ -395,7 +415,8 @@ class Trainer:
 
     def gradient_step(self) -> None:
         b = self.buffer.sample(self.cfg.batch_size)
-        loss, q = self._step_fn(b.views, b.energy, b.action, b.reward, b.done, b.next_views, b.next_energy)
+        loss, q = self._step_fn(b.views, b.energy, b.action, b.reward, b.done, b.next_views, b.next_energy,
+                                b.next_land_ok)
         self._acc += torch.stack([loss.double(), q.double(), self._one])  # no host sync per step
         self.grad_steps += 1
 
