@@ -80,13 +80,14 @@ class TrainConfig:
     prefill_fraction: float = 0.5
     """Before the first gradient step the buffer is filled with transitions of uniformly random
     actions until it holds prefill_fraction * buffer_size transitions [ancestor]."""
-    action_mask: bool = False
-    """Eq. 5's action set: "land" is available only on a landing-zone cell. When True the agent never
-    picks "land" elsewhere: the soft-max behaviour policy, the random prefill, the greedy policy and the
+    action_mask: bool = True
+    """Eq. 5's action set [paper]: "land" is available only on a landing-zone cell, so the agent never
+    picks it elsewhere: the soft-max behaviour policy, the random prefill, the greedy policy and the
     Double-DQN argmax at s' (Eq. 26) all range over the available actions only (the replay buffer keeps
-    one bool per transition for it). When False (the default) the agent chooses among all six actions
-    and the safety controller turns "land" outside the zone into a hover with the safety penalty
-    (SPEC section 3) [choice: the paper states both Eq. 5 and the safety controller's landing rule]."""
+    one bool per transition for it). False: the agent chooses among all six actions and the safety
+    controller turns "land" outside the zone into a hover with the safety penalty (SPEC section 3);
+    configs saved before this field existed read as False (`config_from_dict`). [choice: the paper
+    states both Eq. 5 and the safety controller's landing rule; see README "Deviations and choices"]"""
     gradient_steps_per_env_step: float = 1.0
     """Gradient steps per environment step (of one environment; see the module docstring) [ancestor]."""
     num_envs: int = 1
@@ -185,6 +186,7 @@ def config_from_dict(d: dict) -> TrainConfig:
     if unknown:
         raise ValueError(f"unknown TrainConfig field(s) {unknown}")
     d = dict(d)
+    d.setdefault("action_mask", False)  # configs written before the field existed trained without it
     if "difficulty" in d:
         d["difficulty"] = tuple(d["difficulty"])
     return TrainConfig(**d)

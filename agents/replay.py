@@ -17,7 +17,7 @@ sampled. A done transition has `next` = its own slot (any valid slot: the target
 Because slots are written in order, a transition's next slot is newer than the transition itself,
 so it is overwritten only after the transition is: a stored link is valid as long as the
 transition exists. This halves memory: RTN-Explorer needs 5,110 + 14 = 5,124 bytes per transition,
-256 MB for 50,000 (storing s' too would be 511 MB).
+256 MB for 50,000 (storing s' too would be 511 MB), plus one byte (`land_ok`) with the action mask.
 
 Sampling is uniform over the complete (non-pending) transitions, with the buffer's own
 `numpy.random.Generator` (its state is part of `state_dict`, so a resumed run samples the same
@@ -59,11 +59,12 @@ class Batch(NamedTuple):
 
 
 def bytes_per_transition(variant: str, map_size: int = 32, channels: int = 6,
-                         g: int = DEFAULT_GLOBAL_CELL, l: int = DEFAULT_LOCAL_SIZE) -> int:
-    """Bytes one slot of `ReplayBuffer` takes for `variant` (5,124 for RTN-Explorer at M = 32)."""
+                         g: int = DEFAULT_GLOBAL_CELL, l: int = DEFAULT_LOCAL_SIZE, land_ok: bool = True) -> int:
+    """Bytes one slot of `ReplayBuffer` takes for `variant` (5,125 for RTN-Explorer at M = 32 with the
+    action mask's land_ok byte, 5,124 without)."""
     views = sum((c - 1) * h * w * 1 + h * w * 2 for c, h, w in branch_shapes(variant, map_size, channels, g, l))
     # scalar energy float32 + action uint8 + reward float32 + done bool + next int32
-    return views + 4 + 1 + 4 + 1 + 4
+    return views + 4 + 1 + 4 + 1 + 4 + (1 if land_ok else 0)
 
 
 class ReplayBuffer:
@@ -110,7 +111,8 @@ class ReplayBuffer:
     # ------------------------------------------------------------------------------------------
     @property
     def bytes_per_transition(self) -> int:
-        return bytes_per_transition(self.variant, self.map_size, self.channels, self.g, self.l)
+        return bytes_per_transition(self.variant, self.map_size, self.channels, self.g, self.l,
+                                    land_ok=self.land_ok is not None)
 
     @property
     def nbytes(self) -> int:

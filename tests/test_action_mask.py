@@ -48,7 +48,8 @@ def test_buffer_stores_land_ok_and_returns_it_for_s_prime_and_round_trips():
     scale = world_energy_scale(world)
     buf = ReplayBuffer(400, "global_local+centering", 2, world.max_uavs, energy_scale=scale, store_land_ok=True)
     plain = ReplayBuffer(400, "global_local+centering", 2, world.max_uavs, energy_scale=scale)
-    assert buf.nbytes == plain.nbytes + 400 and plain.nbytes == 400 * bytes_per_transition("global_local+centering")
+    assert buf.nbytes == plain.nbytes + 400 and plain.nbytes == 400 * bytes_per_transition("global_local+centering", land_ok=False)
+    assert bytes_per_transition("global_local+centering") == 5125
     rng = np.random.default_rng(0)
     truth = {}
     for _ in range(20):

@@ -110,10 +110,10 @@ def test_wrap_around_keeps_links_valid():
 
 
 def test_memory_of_50k_rtn_explorer_transitions_is_under_500_mb():
-    per = bytes_per_transition("global_local+centering")
-    assert per == 5_110 + 14
+    per = bytes_per_transition("global_local+centering")  # with the action mask's land_ok byte
+    assert per == 5_110 + 14 + 1
     assert per * 50_000 <= 500e6
-    buf = ReplayBuffer(50_000, "global_local+centering", 16, 6)
+    buf = ReplayBuffer(50_000, "global_local+centering", 16, 6, store_land_ok=True)
     assert buf.nbytes == 50_000 * per == buf.bytes_per_transition * 50_000
     print(f"\nRTN-Explorer replay: {per} B/transition, {per * 50_000 / 1e6:.1f} MB for 50,000")
 
