@@ -37,15 +37,15 @@ PF_RESUME = $(PYTHON) -m benchmark train --resume
 PF_EXPORT = $(PYTHON) -m agents.checkpoint export $(1) $(2)
 PF_RUN_RECORD = cp $(1)/config.json $(2)
 
-# $(call pf_agent,EXPERIMENT,ENTRY,VARIANT,PENALTY,D_M D_T): the rule that makes one checkpoint.
+# $(call pf_agent,EXPERIMENT,ENTRY,VARIANT,PENALTY,D_M D_T[,EXTRA TRAIN FLAGS]): the rule that makes one checkpoint.
 # Order-only on $(STAMP): reinstalling the venv never retrains. A killed run is resumed.
 define pf_agent
 $(RESULTS)/checkpoints/$(1)/$(2)/agent.pt: | $(STAMP)
 	@if ls $(RUNS)/$(1)/$(2)/checkpoints/ckpt_*.pt >/dev/null 2>&1; then \
 	  echo "$(PF_RESUME) $(RUNS)/$(1)/$(2)"; $(PF_RESUME) $(RUNS)/$(1)/$(2); \
 	else \
-	  echo "$(PF_TRAIN) --variant $(3) --penalty $(4) --difficulty $(5) --out $(RUNS)/$(1)/$(2)"; \
-	  $(PF_TRAIN) --variant $(3) --penalty $(4) --difficulty $(5) --out $(RUNS)/$(1)/$(2); \
+	  echo "$(PF_TRAIN) --variant $(3) --penalty $(4) --difficulty $(5) --out $(RUNS)/$(1)/$(2) $(6)"; \
+	  $(PF_TRAIN) --variant $(3) --penalty $(4) --difficulty $(5) --out $(RUNS)/$(1)/$(2) $(6); \
 	fi
 	mkdir -p $$(@D)
 	$$(call PF_EXPORT,$(RUNS)/$(1)/$(2),$$@)
@@ -59,12 +59,14 @@ PF_FIG5_AGENTS := d1_2 d2_1 d2_2
 PF_RTN := $(RESULTS)/checkpoints/table2/global_local+centering/agent.pt
 
 $(foreach v,$(PF_TABLE2_AGENTS),$(eval $(call pf_agent,table2,$(v),$(v),shortest_path,1 1)))
+# Ours, beside Table 2: RTN-Explorer choosing among all six actions (the safety controller handles "land").
+$(eval $(call pf_agent,table2,no_action_mask,global_local+centering,shortest_path,1 1,--set action_mask=false))
 $(foreach p,$(PF_FIG4_AGENTS),$(eval $(call pf_agent,fig4,$(p),global_local+centering,$(p),1 1)))
 $(foreach d,$(PF_FIG5_AGENTS),$(eval $(call pf_agent,fig5,$(d),global_local+centering,shortest_path,$(subst _, ,$(patsubst d%,%,$(d))))))
 
 .PHONY: table2 fig3 fig4 fig5 reproduce thresholds check-thresholds train-table2 train-fig4 train-fig5
 
-train-table2: $(STAMP) $(foreach v,$(PF_TABLE2_AGENTS),$(RESULTS)/checkpoints/table2/$(v)/agent.pt)
+train-table2: $(STAMP) $(foreach v,$(PF_TABLE2_AGENTS) no_action_mask,$(RESULTS)/checkpoints/table2/$(v)/agent.pt)
 train-fig4: $(STAMP) $(PF_RTN) $(foreach p,$(PF_FIG4_AGENTS),$(RESULTS)/checkpoints/fig4/$(p)/agent.pt)
 train-fig5: $(STAMP) $(PF_RTN) $(foreach d,$(PF_FIG5_AGENTS),$(RESULTS)/checkpoints/fig5/$(d)/agent.pt)
 

@@ -79,8 +79,10 @@ def test_registry_matches_the_paper():
     reg = load_registry()
     assert list(reg) == ["table2", "fig3", "fig4", "fig5"]
     t2 = reg["table2"]
-    rtn = [e for e in t2.entries if e.policy == "rtn"]
+    rtn = [e for e in t2.entries if e.policy == "rtn" and e.paper]  # the paper's rows (ours beside them have none)
     assert [e.variant for e in rtn] == ["none", "global_local", "centering", "global_local+centering"]
+    ours = [e for e in t2.entries if e.policy == "rtn" and not e.paper]
+    assert [(e.name, e.train["set"]) for e in ours] == [("no_action_mask", ["action_mask=false"])]
     assert all(e.penalty == "shortest_path" and e.difficulty == (1, 1) and e.paper == e.variant for e in rtn)
     for exp in reg.values():
         assert {"frontier", "random"} <= {e.policy for e in exp.entries}, exp.name
@@ -239,7 +241,8 @@ def test_stage1_smoke_and_thresholds_check(tmp_path, capsys):
         "frontier_uavs2.mcap", "frontier_uavs3.mcap", "random_uavs2.mcap", "random_uavs3.mcap"]
     assert "no checkpoint at" in err and "train it with make train-table2" in err
     missing = json.loads((results / "table2" / "missing.json").read_text())["missing"]
-    assert [m["entry"] for m in missing] == ["none", "global_local", "centering", "global_local+centering"]
+    assert [m["entry"] for m in missing] == ["none", "global_local", "centering", "global_local+centering",
+                                             "no_action_mask"]
     ep = results / "table2" / "episodes"
     assert sorted(p.name for p in ep.glob("*.csv")) == ["frontier.csv", "random.csv"]
     df = pd.read_csv(ep / "frontier.csv")
@@ -250,7 +253,7 @@ def test_stage1_smoke_and_thresholds_check(tmp_path, capsys):
 
     assert main(["report", "table2", *args, "--no-figures"]) == 0
     md = (results / "table2" / "table2.md").read_text()
-    assert md.count("**not trained yet**") == 4
+    assert md.count("**not trained yet**") == 5  # the four variants and ours without the action mask
     assert main(["thresholds", "derive", "--episodes", "2", "--experiments", "table2", *args]) == 0
     capsys.readouterr()
     # the unchanged policy on the check's episodes meets its thresholds ...
