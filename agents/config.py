@@ -198,7 +198,7 @@ PAPER = TrainConfig(
 """`paper`: exactly SPEC section 10 / Table 1 (DDQN, gamma 0.95, tau 0.005 after every gradient step,
 Adam(lr 3e-5, amsgrad), buffer 50,000, batch 128, 3,000,000 gradient steps, soft-max beta = 0.1,
 random prefill to half the buffer, 1 gradient step per environment step, one environment), in fp32,
-eager. Run management only: checkpoint every 50,000 gradient steps, log every 1,000, greedy
+eager, with Eq. 5's action set (`action_mask`: "land" only on the landing zone). Run management only: checkpoint every 50,000 gradient steps, log every 1,000, greedy
 evaluation of 100 episodes every 250,000 gradient steps and at the end. On a GPU, `--device cuda`;
 precision/compile may be changed with `make_config(..., precision="bf16", compile=True)` without
 changing the recipe, but the preset keeps the reference numerics."""
@@ -246,7 +246,9 @@ from `paper`, every one of them:
   25,000 gradient steps.
 
 Unchanged: gamma, tau, Adam(amsgrad, eps), buffer 50,000, batch 128, beta 0.1, prefill half the
-buffer with uniform random actions, the network, the processing, the world."""
+buffer with uniform random actions, the action mask of Eq. 5, the network, the processing, the world.
+(The first `cpu` agents, trained before `action_mask` existed, chose among all six actions: their
+configs read action_mask = False.)"""
 
 SMOKE = replace(
     PAPER,
