@@ -23,8 +23,6 @@ import numpy as np
 
 __all__ = ["landing_probe", "main_diagnose"]
 
-LAND = 5
-
 
 def landing_probe(policy, config, *, episodes: int = 16, uavs: int = 3, times=(0, 50, 150, 250, 350), seed: int = 0,
                   difficulty=(1, 1)) -> list[dict]:
@@ -48,6 +46,8 @@ def landing_probe(policy, config, *, episodes: int = 16, uavs: int = 3, times=(0
 
 
 def _probe(policy, state, config, observe) -> dict:
+    from agents.policy import LAND
+
     position = state.position.copy()
     probed = []
     for e in range(state.num_envs):
@@ -63,7 +63,8 @@ def _probe(policy, state, config, observe) -> dict:
         return {"probed": 0, "land_gap": float("nan"), "best_other": float("nan")}
     envs, uavs, q = policy.q_values(observe(replace(state, position=position), config))
     q = q.float().numpy()
-    keep = [k for k in range(len(envs)) if uavs[k] == 0 and envs[k] in set(probed)]
+    probed = set(probed)
+    keep = [k for k in range(len(envs)) if uavs[k] == 0 and envs[k] in probed]
     other = np.delete(q[keep], LAND, axis=1).max(axis=1)
     return {"probed": len(keep), "land_gap": float(np.mean(q[keep, LAND] - other)),
             "best_other": float(np.mean(other))}

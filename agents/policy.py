@@ -18,10 +18,12 @@ import torch
 
 from agents.checkpoint import CheckpointError, check_same_network, load_policy_weights, network_info
 from agents.network import QNetwork
+from benchmark.env.state import Action
 from agents.processing import (DEFAULT_GLOBAL_CELL, DEFAULT_LOCAL_SIZE, ENERGY_SCALE, PackedView, process_packed,
                                quantize_maps, views_to_float)
 
-__all__ = ["RTNPolicy", "resolve_device", "autocast", "pack_active", "landing_available", "batched_q", "softmax_policy",
+__all__ = ["RTNPolicy", "resolve_device", "autocast", "pack_active", "landing_available", "mask_unavailable", "LAND",
+           "batched_q", "softmax_policy",
            "sample_actions", "world_energy_scale"]
 
 
@@ -76,6 +78,18 @@ def landing_available(obs, envs: np.ndarray, uavs: np.ndarray) -> np.ndarray:
     x = obs.position[envs, uavs, 0]
     y = obs.position[envs, uavs, 1]
     return obs.maps[envs, 2, y, x] > 0.5
+
+
+LAND = int(Action.LAND)  # the land action (SPEC section 3)
+
+
+def mask_unavailable(q: torch.Tensor, land_ok: torch.Tensor | None) -> torch.Tensor:
+    """Eq. 5: q [B, A] with Q(land) set to -inf where land_ok [B] is False (None: q unchanged)."""
+    if land_ok is None:
+        return q
+    q = q.clone()
+    q[:, LAND] = q[:, LAND].masked_fill(~land_ok, float("-inf"))
+    return q
 
 
 def batched_q(net: torch.nn.Module, packed: Sequence[PackedView], energy: np.ndarray, variant: str, *,
@@ -215,9 +229,7 @@ class RTNPolicy:
         actions = np.zeros((e, u), dtype=np.int64)
         envs, uavs, q = self.q_values(obs)
         if len(envs) and self.config.get("action_mask", False):  # Eq. 5: land only on the landing zone
-            ok = torch.from_numpy(landing_available(obs, envs, uavs))
-            q = q.clone()
-            q[:, 5] = q[:, 5].masked_fill(~ok, float("-inf"))
+            q = mask_unavailable(q, torch.from_numpy(landing_available(obs, envs, uavs)))
         if len(envs):
             if self.greedy:
                 actions[envs, uavs] = q.argmax(dim=1).numpy()

@@ -56,8 +56,8 @@ from agents.checkpoint import (REPLAY_FORMAT, TRAIN_FORMAT, CheckpointError, che
                                latest_checkpoint, load_checkpoint, network_info, save_checkpoint, export_policy)
 from agents.config import TrainConfig, config_from_dict
 from agents.network import QNetwork, count_parameters
-from agents.policy import (RTNPolicy, autocast, batched_q, landing_available, pack_active, resolve_device, sample_actions,
-                           softmax_policy, world_energy_scale)
+from agents.policy import (LAND, RTNPolicy, autocast, batched_q, landing_available, mask_unavailable, pack_active,
+                           resolve_device, sample_actions, softmax_policy, world_energy_scale)
 from agents.processing import views_to_float
 from agents.replay import ReplayBuffer
 from benchmark.env import NUM_ACTIONS, EnvState, VectorEnv, observe, world_preset
@@ -82,18 +82,6 @@ def ddqn_target(reward: torch.Tensor, done: torch.Tensor, q_next_online: torch.T
     best = q_next_online.argmax(dim=1, keepdim=True)
     value = q_next_target.gather(1, best).squeeze(1)
     return reward + gamma * (~done).to(value.dtype) * value
-
-
-LAND = 5  # the land action (SPEC section 3)
-
-
-def mask_unavailable(q: torch.Tensor, land_ok: torch.Tensor | None) -> torch.Tensor:
-    """Eq. 5: q [B, A] with Q(land) set to -inf where land_ok [B] is False (None: q unchanged)."""
-    if land_ok is None:
-        return q
-    q = q.clone()
-    q[:, LAND] = q[:, LAND].masked_fill(~land_ok, float("-inf"))
-    return q
 
 
 def td_loss(q: torch.Tensor, action: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

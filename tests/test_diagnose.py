@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 import torch
 
-from agents.diagnose import LAND, landing_probe, main_diagnose
+from agents.diagnose import landing_probe, main_diagnose
+from agents.policy import LAND
 from benchmark.env.config import world_preset
 
 
