@@ -10,6 +10,9 @@ Figures (each the median of `args.repeats` timed repeats after a warm-up):
   step; not with ``--quick``, which measures the cpu preset's mode only, to stay fast), and
   ``compile_s_<precision>``: the first compiled call (compile time; inductor caches kernels on disk,
   so a first-ever compile takes longer), and the preset's mode with 2 threads instead of 1.
+* ``train_steps_per_s_by_variant``: the cpu preset's mode for each of the four Table 2 networks
+  (``none`` and ``centering`` are larger: 2.5 M and 12.5 M parameters), used to match the
+  centering-only network's training budget by wall-clock and by ``sweep --dry-run``.
 * ``collect_agent_transitions_per_s``: transitions per second of the `cpu` preset's collection step
   (32 environments: observation, processing into packed views, one batched bf16 forward for the
   soft-max actions of every active UAV, environment step, buffer insert).
@@ -105,6 +108,13 @@ def section(args) -> dict:
         torch.set_num_threads(cpu.threads)
     out["train_steps_per_s"] = by_mode[main]
     out["train_steps_per_s_by_mode"] = by_mode
+    by_variant = {"global_local+centering": by_mode[main]}
+    for variant in ("none", "global_local", "centering"):
+        slow = variant in ("none", "centering")  # fewer timed steps for the large networks
+        n = max(5, steps // (10 if variant == "centering" else 2 if slow else 1))
+        by_variant[variant] = train_speed(cpu.precision, cpu.compile, steps=n, repeats=repeats,
+                                          variant=variant)["steps_per_s"]
+    out["train_steps_per_s_by_variant"] = by_variant
     out["train_config"] = {"variant": "global_local+centering", "batch_size": 128, "mode": main,
                            "channels_last": cpu.channels_last, "fused_adam": cpu.fused_adam,
                            "threads": torch.get_num_threads(), "master_weights": "fp32"}

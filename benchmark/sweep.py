@@ -736,8 +736,9 @@ def _cpu_count() -> int:
 
 def measured_rate(cfg: dict, bench_file: Path = BENCH_FILE) -> tuple[float | None, str]:
     """(gradient steps per second of one run, where the number comes from) for a config dict, from
-    the bench file: the figure of the config's mode (precision, compiled or eager, threads) when
-    measured, else the file's headline train_steps_per_s."""
+    the bench file: for a network other than RTN-Explorer's in the mode the file measured per variant,
+    that variant's figure; else the figure of the config's mode (precision, compiled or eager,
+    threads) when measured, else the file's headline train_steps_per_s."""
     data = _read_json(bench_file)
     if not data or "train_steps_per_s" not in data:
         return None, f"no measured rate ({bench_file} missing); pass --rate"
@@ -748,37 +749,60 @@ def measured_rate(cfg: dict, bench_file: Path = BENCH_FILE) -> tuple[float | Non
         rel = bench_file.resolve().relative_to(ROOT)
     except ValueError:
         rel = bench_file
+    variant = cfg.get("variant", "global_local+centering")
+    by_variant = data.get("train_steps_per_s_by_variant", {})
+    head = data.get("train_config", {}).get("mode", "?")
+    if variant != "global_local+centering":
+        if key == head and variant in by_variant:
+            return float(by_variant[variant]), f"{rel}: train_steps_per_s_by_variant.{variant}"
+        note = f"; the {variant} network's own rate not measured in mode {key}"
+    else:
+        note = ""
     by_mode = data.get("train_steps_per_s_by_mode", {})
     if key in by_mode:
-        return float(by_mode[key]), f"{rel}: train_steps_per_s_by_mode.{key}"
-    head = data.get("train_config", {}).get("mode", "?")
+        return float(by_mode[key]), f"{rel}: train_steps_per_s_by_mode.{key}{note}"
     return float(data["train_steps_per_s"]), (f"{rel}: train_steps_per_s (mode {head}; mode {key} of this "
-                                              "config not measured)")
+                                              f"config not measured{note})")
 
 
-def cost_lines(plan: dict, todo: int, parallel: int | None) -> list[str]:
+def cost_lines(plan: dict, todo_ids, parallel: int | None) -> list[str]:
+    """Cost of plan's cells; todo_ids: ids of the cells still to run."""
     cells = plan["cells"]
     if not cells:
         return ["cost: no cells"]
-    cfg = cells[0]["config"]
-    steps = int(cfg["total_gradient_steps"])
-    n = len(cells)
-    if plan["rate"] is not None:
-        rate, source = plan["rate"], "--rate"
-    elif plan["gpus_per_run"] > 0:
-        rate, source = None, "no GPU rate has been measured in this project; pass --rate <gradient steps/s>"
-    else:
-        rate, source = measured_rate(cfg)
-    lines = [f"cost (gradient steps only; collection, the trainer's own evaluations and the sweep's evaluation "
-             f"come on top):",
-             f"  runs: {n} ({todo} to run), {steps:,} gradient steps each, {n * steps:,} in all "
-             f"({todo * steps:,} to run)"]
-    if rate is None:
-        lines.append(f"  rate: {source}")
+    n, todo_ids = len(cells), set(todo_ids)
+    todo = sum(c["id"] in todo_ids for c in cells)
+    steps_of = [int(c["config"]["total_gradient_steps"]) for c in cells]
+    all_steps = sum(steps_of)
+    lines = ["cost (gradient steps only; collection, the trainer's own evaluations and the sweep's evaluation "
+             "come on top):"]
+    uniform = len(set(steps_of)) == 1
+    each = f"{steps_of[0]:,} gradient steps each" if uniform else "gradient steps per cell vary"
+    lines.append(f"  runs: {n} ({todo} to run), {each}, {all_steps:,} in all"
+                 + (f" ({todo * steps_of[0]:,} to run)" if uniform else ""))
+    # one rate per network (variant): the networks differ in cost per step
+    rates: dict[str, tuple[float | None, str]] = {}
+    for c in cells:
+        v = c["config"].get("variant", "global_local+centering")
+        if v in rates:
+            continue
+        if plan["rate"] is not None:
+            rates[v] = (plan["rate"], "--rate")
+        elif plan["gpus_per_run"] > 0:
+            rates[v] = (None, "no GPU rate has been measured in this project; pass --rate <gradient steps/s>")
+        else:
+            rates[v] = measured_rate(c["config"])
+    missing = [src for r, src in rates.values() if r is None]
+    if missing:
+        lines.append(f"  rate: {missing[0]}")
         lines.append("  hours = runs x gradient steps / rate / 3600; GPU-hours = hours x --gpus-per-run")
         return lines
-    hours, left = n * steps / rate / 3600, todo * steps / rate / 3600
-    lines.append(f"  rate: {rate:.2f} gradient steps/s per run ({source})")
+    seconds = [s / rates[c["config"].get("variant", "global_local+centering")][0] for s, c in zip(steps_of, cells)]
+    hours = sum(seconds) / 3600
+    left = sum(t for t, c in zip(seconds, cells) if c["id"] in todo_ids) / 3600
+    for v, (r, src) in rates.items():
+        lines.append(f"  rate: {r:.2f} gradient steps/s per run" + (f" for {v}" if len(rates) > 1 else "")
+                     + f" ({src})")
     res = f"{plan['cpus_per_run']} CPU{'s' * (plan['cpus_per_run'] != 1)}" + \
         (f" + {plan['gpus_per_run']:g} GPU" if plan["gpus_per_run"] else "")
     lines.append(f"  time: {hours:,.1f} run-hours ({left:,.1f} to run); each run holds {res}: "
@@ -1122,7 +1146,7 @@ def main_sweep(argv=None) -> int:
           f"{len(todo)} to run ({plan['backend']} backend)", flush=True)
     if plan["new_cells"] and plan["stored"]:
         print(f"  adding {len(plan['new_cells'])} new cells to the sweep", flush=True)
-    for line in cost_lines(plan, len(todo), parallel):
+    for line in cost_lines(plan, [c["id"] for c in todo], parallel):
         print(line, flush=True)
     if args.dry_run:
         print("cells:")

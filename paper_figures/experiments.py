@@ -22,6 +22,7 @@ an entry whose own table already has its key is kept; --no-reuse or --record re-
 """
 from __future__ import annotations
 
+import csv
 import hashlib
 import json
 import os
@@ -128,6 +129,7 @@ class Entry:
     paper: str | None = None
     train: dict | None = None
     train_target: str | None = None
+    note: str | None = None  # shown under the entry's line in the table (e.g. how its budget was chosen)
 
     @property
     def is_baseline(self) -> bool:
@@ -200,7 +202,7 @@ def _entry(exp: str, raw: dict) -> Entry:
     entry = Entry(experiment=exp, name=name, label=str(raw.get("label", name)), policy=raw["policy"],
                   penalty=raw["penalty"], difficulty=difficulty, variant=str(raw.get("variant", "") or ""),
                   inner=raw.get("inner"), checkpoint=raw.get("checkpoint"), paper=raw.get("paper"),
-                  train=raw.get("train"), train_target=raw.get("train_target"))
+                  train=raw.get("train"), train_target=raw.get("train_target"), note=raw.get("note"))
     if entry.needs_checkpoint and not entry.checkpoint:
         raise RegistryError(f"{where}: policy {entry.policy!r} needs a 'checkpoint' path")
     return entry
@@ -291,9 +293,26 @@ def write_missing(results, experiment: str, missing: dict[str, dict], order: lis
     return path
 
 
+def training_wall_s(metrics: Path, gradient_steps) -> float | None:
+    """Training wall-clock seconds (all sessions of the run) at its last metrics.csv row up to
+    gradient_steps (every row when unknown), or None without a readable metrics.csv."""
+    if not metrics.is_file():
+        return None
+    last = None
+    try:
+        with open(metrics, newline="") as f:
+            for row in csv.DictReader(f):
+                if gradient_steps is None or int(row["grad_step"]) <= int(gradient_steps):
+                    last = float(row["wall_s"])
+    except (KeyError, ValueError, TypeError):
+        return None
+    return last
+
+
 def run_record(checkpoint: Path | None) -> dict:
     """Training facts of a checkpoint from the run record next to it (run.json, else config.json):
-    preset, budget (total gradient steps), gradient steps done, where it came from. {} if none."""
+    preset, budget (total gradient steps), gradient steps done, training wall-clock (wall_s, from
+    metrics.csv), where it came from. {} if none."""
     if checkpoint is None:
         return {}
     for name in ("run.json", "config.json"):
@@ -319,6 +338,7 @@ def run_record(checkpoint: Path | None) -> dict:
         counters = raw.get("counters")
         if out["gradient_steps"] is None and isinstance(counters, dict):
             out["gradient_steps"] = counters.get("grad_steps")
+        out["wall_s"] = training_wall_s(checkpoint.parent / "metrics.csv", out["gradient_steps"])
         return {k: v for k, v in out.items() if v is not None}
     return {}
 

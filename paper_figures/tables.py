@@ -21,11 +21,11 @@ from pathlib import Path
 import pandas as pd
 
 from .experiments import (DEFAULT_RESULTS, METRICS, Entry, Experiment, atomic_write_text, episodes_csv, file_sha256,
-                          meta_path, read_meta, read_missing, reported_path, run_record)
+                          meta_path, read_meta, read_missing, reported_path, run_record, training_wall_s)
 
 SUMMARY_COLUMNS = ("experiment", "entry", "label", "policy", "variant", "penalty", "difficulty", "uavs", "metric",
                    "value", "ci_lo", "ci_hi", "n", "sd", "successes", "trials", "paper_value", "diff_points",
-                   "status", "preset", "budget", "gradient_steps", "checkpoint", "checkpoint_sha256")
+                   "status", "preset", "budget", "gradient_steps", "train_wall_s", "checkpoint", "checkpoint_sha256")
 """Columns of results/<experiment>/summary.csv (one row per entry x UAV count x metric)."""
 METRIC_TITLES = {"exploration_rate": "Exploration rate", "return_rate": "Return rate"}
 OK = "ok"
@@ -122,6 +122,11 @@ def build_summary(experiment: Experiment, results=DEFAULT_RESULTS, reported: pd.
                 if record.get(ours) is None and facts.get(theirs) is not None:
                     record[ours] = facts[theirs]
                     record.setdefault("from_checkpoint", []).append(ours)
+            if record and entry.checkpoint_path(results) is not None:  # up to the steps the checkpoint holds
+                wall = training_wall_s(entry.checkpoint_path(results).parent / "metrics.csv",
+                                       record.get("gradient_steps"))
+                if wall is not None:
+                    record["wall_s"] = wall
         sha = ""
         if frame is not None and entry.needs_checkpoint:
             sha = str(frame["checkpoint_sha256"].iloc[0])
@@ -144,6 +149,7 @@ def build_summary(experiment: Experiment, results=DEFAULT_RESULTS, reported: pd.
                     "status": status if (c or status != OK) else NOT_EVALUATED,
                     "preset": record.get("preset") if entry.needs_checkpoint else "baseline",
                     "budget": record.get("budget"), "gradient_steps": record.get("gradient_steps"),
+                    "train_wall_s": record.get("wall_s"),
                     "checkpoint": entry.checkpoint or "", "checkpoint_sha256": sha})
     return rows, info
 
@@ -171,7 +177,7 @@ def read_summary(path) -> pd.DataFrame:
     return pd.read_csv(path, dtype={"difficulty": str, "variant": str, "checkpoint_sha256": str, "preset": str},
                        keep_default_na=False, na_values={c: [""] for c in ("value", "ci_lo", "ci_hi", "n", "sd",
                                                                             "successes", "trials", "paper_value",
-                                                                            "diff_points", "budget",
+                                                                            "diff_points", "budget", "train_wall_s",
                                                                             "gradient_steps")})
 
 
@@ -273,6 +279,8 @@ def _budget_text(record: dict) -> str:
             parts.append(f"{int(record['gradient_steps']):,d} gradient steps done")
         except (TypeError, ValueError):
             pass
+    if record.get("wall_s") is not None:
+        parts.append(f"{float(record['wall_s']):,.0f} s of training wall-clock")
     if not record.get("preset"):
         parts.insert(0, "preset unknown")
     text = ", ".join(parts)
@@ -292,12 +300,12 @@ def _entry_line(entry: Entry, info: dict) -> str:
     if info["episodes"]:
         n_text = f"; N = {', '.join(map(str, info['episodes']))} episodes per UAV count"
     if status != OK:
-        return head + f"**{status}**: {info['detail']}"
+        return head + f"**{status}**: {info['detail']}" + (f". {entry.note}" if entry.note else "")
     if entry.is_baseline:
         return head + "baseline (no training)" + n_text
     sha = info["sha256"]
     return (head + f"checkpoint `{entry.checkpoint}` (sha256 `{sha[:12]}`), {_budget_text(info['record'])}"
-            + n_text)
+            + n_text + (f". {entry.note}" if entry.note else ""))
 
 
 def _metric_table(experiment: Experiment, rows, info, metric: str) -> list[str]:

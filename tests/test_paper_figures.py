@@ -83,6 +83,9 @@ def test_registry_matches_the_paper():
     assert [e.variant for e in rtn] == ["none", "global_local", "centering", "global_local+centering"]
     ours = [e for e in t2.entries if e.policy == "rtn" and not e.paper]
     assert [(e.name, e.train["set"]) for e in ours] == [("no_action_mask", ["action_mask=false"])]
+    # the centering-only network's budget is matched by wall-clock (SPEC: ~10x the cost per step), and says so
+    centering = t2.entry("centering")
+    assert centering.train["set"][0] == "total_gradient_steps=20000" and "wall-clock" in centering.note
     assert all(e.penalty == "shortest_path" and e.difficulty == (1, 1) and e.paper == e.variant for e in rtn)
     for exp in reg.values():
         assert {"frontier", "random"} <= {e.policy for e in exp.entries}, exp.name
@@ -144,6 +147,7 @@ def test_stage2_numbers_markdown_and_missing(tmp_path):
     assert "**not trained yet**: no checkpoint at `results/checkpoints/table2/none/agent.pt`; train it with " \
            "`make train-table2`" in md
     assert "preset `cpu`, budget 250,000 gradient steps" in md
+    assert "wall-clock, not by gradient steps" in md  # the centering entry's note, trained or not
     assert "Frontier (baseline)" in md and "Random (baseline)" in md and "baseline (no training)" in md
     assert (tmp_path / "fig" / "table2.png").stat().st_size > 10_000
     assert (tmp_path / "fig" / "table2.pdf").read_bytes().startswith(b"%PDF")
@@ -287,8 +291,10 @@ def test_makefile_trains_every_registry_agent(tmp_path):
             assert f" {e.checkpoint}" in dry, (target, e.name)
             if e.train:  # the entry that owns the checkpoint: trained with its registry arguments
                 d = " ".join(map(str, e.train["difficulty"]))
-                assert (f"--variant {e.train['variant']} --penalty {e.train['penalty']} --difficulty {d} "
-                        f"--out runs/{e.experiment}/{e.name}") in dry, (target, e.name)
+                sets = "".join(f" --set {kv}" for kv in e.train.get("set", []))
+                cmd = (f"--variant {e.train['variant']} --penalty {e.train['penalty']} --difficulty {d} "
+                       f"--out runs/{e.experiment}/{e.name}{sets}")
+                assert f"{cmd};" in dry or f"{cmd} ;" in dry, (target, e.name)  # the whole command, no more
     dry = subprocess.run(["make", "-n", "-f", str(top), "-C", str(tmp_path), "table2", "EPISODES=7", "RECORD=1"],
                          capture_output=True, text=True, check=True).stdout
     assert "paper_figures evaluate table2 --episodes 7 --seed 0 --threads 1 --results results --record" in dry
@@ -319,3 +325,20 @@ def test_stage1_copies_only_identical_evaluations(tmp_path, capsys):
     assert missing["none"]["reason"] == "wrong checkpoint" and "FAILED none" in capsys.readouterr().err
     assert main(["report", "table2", "--results", str(results), "--no-figures"]) == 0
     assert "**wrong checkpoint**" in (results / "table2/table2.md").read_text()
+
+
+def test_run_record_reads_training_wall_clock_up_to_the_checkpoint(tmp_path):
+    """wall_s is the last metrics.csv row at or before the checkpoint's gradient steps (rows written
+    after an export, by a run that went on, do not count)."""
+    from paper_figures.experiments import run_record
+    from paper_figures.tables import _budget_text
+    ckpt = tmp_path / "agent.pt"
+    ckpt.write_bytes(b"x")
+    (tmp_path / "run.json").write_text(json.dumps({"train": {"preset": "cpu", "total_gradient_steps": 30},
+                                                   "counters": {"grad_steps": 20}}))
+    (tmp_path / "metrics.csv").write_text("grad_step,loss,wall_s\n10,0.5,100.0\n20,0.4,250.5\n30,0.3,400.0\n")
+    rec = run_record(ckpt)
+    assert (rec["budget"], rec["gradient_steps"], rec["wall_s"]) == (30, 20, 250.5)
+    assert "20 gradient steps done, 250 s of training wall-clock" in _budget_text(rec)
+    (tmp_path / "metrics.csv").write_text("grad_step,loss\n10,0.5\n")  # no wall_s column: left out
+    assert "wall_s" not in run_record(ckpt)

@@ -142,7 +142,11 @@ def test_dry_run_prints_runs_and_cost_from_the_bench_file(tmp_path, capsys):
     assert "192 cells (4 variants x 4 penalties x 4 difficulties x 3 seeds)" in text
     assert "runs: 192 (192 to run), 200,000 gradient steps each, 38,400,000 in all" in text
     assert f"{rate:.2f} gradient steps/s" in text and "cpu-2core.json" in text
-    assert f"{192 * 200_000 / rate / 3600:,.1f} run-hours" in text
+    # each network at its own measured rate where the bench file has one (48 cells per variant)
+    measured = bench.get("train_steps_per_s_by_variant", {})
+    by_variant = {v: measured.get(v, rate) for v in ("none", "global_local", "centering")}
+    by_variant["global_local+centering"] = rate
+    assert f"{sum(48 * 200_000 / r for r in by_variant.values()) / 3600:,.1f} run-hours" in text
     assert "no GPU rate measured" in text
     assert "global_local+centering__shortest_path__d1-1__s0" in text
     assert not out.exists()  # a dry run writes nothing
