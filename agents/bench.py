@@ -15,7 +15,9 @@ Figures (each the median of `args.repeats` timed repeats after a warm-up):
   centering-only network's training budget by wall-clock and by ``sweep --dry-run``.
 * ``collect_agent_transitions_per_s``: transitions per second of the `cpu` preset's collection step
   (32 environments: observation, processing into packed views, one batched bf16 forward for the
-  soft-max actions of every active UAV, environment step, buffer insert).
+  soft-max actions of every active UAV, environment step, buffer insert), with a freshly initialised
+  network; ``collect_agent_transitions_per_s_trained``: the same step with the committed
+  RTN-Explorer checkpoint acting (more UAVs in flight per step, as during most of training).
 * ``replay_bytes_per_transition``: bytes per stored transition for RTN-Explorer (x 50,000 = buffer).
 """
 from __future__ import annotations
@@ -23,11 +25,15 @@ from __future__ import annotations
 import statistics
 import time
 from dataclasses import replace
+from pathlib import Path
 
 from agents.config import make_config
 from agents.replay import bytes_per_transition
 
 __all__ = ["section", "train_speed", "collect_speed"]
+
+ROOT = Path(__file__).resolve().parents[1]
+RTN_CHECKPOINT = ROOT / "results" / "checkpoints" / "table2" / "global_local+centering" / "agent.pt"
 
 
 def _trainer(cfg):
@@ -64,19 +70,33 @@ def train_speed(precision: str, compile: bool, steps: int = 100, repeats: int = 
     return {"steps_per_s": statistics.median(rates), "best_steps_per_s": max(rates), "first_call_s": first}
 
 
-def collect_speed(steps: int = 200, repeats: int = 3) -> dict:
-    """Transitions per second of the cpu preset's behaviour-policy collection step."""
+def collect_speed(steps: int = 200, repeats: int = 3, weights: str | None = None) -> dict:
+    """Transitions per second of the cpu preset's behaviour-policy collection step.
+
+    weights: a checkpoint (training or export) of RTN-Explorer whose online network acts instead of
+    a freshly initialised one. The cost of a step is mostly fixed (one batched forward, the
+    environment step), so the rate grows with the number of UAVs still flying: a fresh network lands
+    or crashes most of its UAVs early, a trained one keeps them exploring as during training.
+    Also returns active_uavs_per_env (mean transitions per environment step) and ms_per_step."""
     cfg = replace(make_config("cpu"), buffer_size=20_000, compile=False)
     t = _trainer(cfg)
+    if weights is not None:
+        from agents.checkpoint import load_policy_weights
+
+        t.online.load_state_dict(load_policy_weights(weights)["online"])
     for _ in range(20):
         t.collect_step()
-    rates = []
+    rates, per_env, ms = [], [], []
     for _ in range(repeats):
         n, t0 = 0, time.perf_counter()
         for _ in range(steps):
             n += t.collect_step()
-        rates.append(n / (time.perf_counter() - t0))
+        dt = time.perf_counter() - t0
+        rates.append(n / dt)
+        per_env.append(n / steps / cfg.num_envs)
+        ms.append(1000 * dt / steps)
     return {"transitions_per_s": statistics.median(rates), "best_transitions_per_s": max(rates),
+            "active_uavs_per_env": statistics.median(per_env), "ms_per_step": statistics.median(ms),
             "num_envs": cfg.num_envs, "precision": cfg.precision}
 
 
@@ -87,7 +107,7 @@ def section(args) -> dict:
 
     cpu = make_config("cpu")
     torch.set_num_threads(cpu.threads)
-    out = {"replay_bytes_per_transition": bytes_per_transition("global_local+centering")}
+    out = {"replay_bytes_per_transition": bytes_per_transition("global_local+centering", land_ok=cpu.action_mask)}
     out["replay_mb_for_50k"] = out["replay_bytes_per_transition"] * 50_000 / 1e6
     main = f"{cpu.precision}_{'compiled' if cpu.compile else 'eager'}"  # the cpu preset's mode
     if quick:
@@ -111,7 +131,7 @@ def section(args) -> dict:
     by_variant = {"global_local+centering": by_mode[main]}
     for variant in ("none", "global_local", "centering"):
         slow = variant in ("none", "centering")  # fewer timed steps for the large networks
-        n = max(5, steps // (10 if variant == "centering" else 2 if slow else 1))
+        n = 3 if quick else max(5, steps // (10 if variant == "centering" else 2 if slow else 1))
         by_variant[variant] = train_speed(cpu.precision, cpu.compile, steps=n, repeats=repeats,
                                           variant=variant)["steps_per_s"]
     out["train_steps_per_s_by_variant"] = by_variant
@@ -121,7 +141,15 @@ def section(args) -> dict:
     c = collect_speed(steps=30 if quick else 200, repeats=repeats)
     out["collect_agent_transitions_per_s"] = c["transitions_per_s"]
     out["collect_config"] = {"num_envs": c["num_envs"], "precision": c["precision"],
-                             "policy": "soft-max over Q/0.1, one batched forward"}
+                             "policy": "soft-max over Q/0.1, one batched forward",
+                             "network": "freshly initialised (seed of the cpu preset)",
+                             "active_uavs_per_env": c["active_uavs_per_env"], "ms_per_step": c["ms_per_step"]}
+    if RTN_CHECKPOINT.is_file():  # the same step with the committed RTN-Explorer acting, as in training
+        c = collect_speed(steps=30 if quick else 200, repeats=repeats, weights=str(RTN_CHECKPOINT))
+        out["collect_agent_transitions_per_s_trained"] = c["transitions_per_s"]
+        out["collect_config_trained"] = {"network": str(RTN_CHECKPOINT.relative_to(ROOT)),
+                                         "active_uavs_per_env": c["active_uavs_per_env"],
+                                         "ms_per_step": c["ms_per_step"]}
     return out
 
 

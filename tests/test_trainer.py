@@ -289,3 +289,20 @@ def test_resume_without_the_replay_file_refills_and_warns(runs, tmp_path):
     assert "replay buffer restarts empty" in out.stderr
     assert (copy / "checkpoints" / "ckpt_000000320.pt").is_file()
     assert json.loads((copy / "config.json").read_text())["resumes"][-1]["replay_restored"] is False
+
+
+def test_bench_train_section_quick():
+    """`python -m benchmark bench --only train --quick`: every figure is there and positive."""
+    import types
+
+    from agents.bench import RTN_CHECKPOINT, section
+
+    out = section(types.SimpleNamespace(quick=True, repeats=1))
+    assert out["replay_bytes_per_transition"] == 5125  # 5,124 + the action mask's land_ok byte
+    assert set(out["train_steps_per_s_by_variant"]) == {"none", "global_local", "centering", "global_local+centering"}
+    assert all(v > 0 for v in out["train_steps_per_s_by_variant"].values())
+    assert out["train_steps_per_s"] > 0 and out["collect_agent_transitions_per_s"] > 0
+    assert 0 < out["collect_config"]["active_uavs_per_env"] <= 6
+    if RTN_CHECKPOINT.is_file():
+        assert out["collect_agent_transitions_per_s_trained"] > 0
+        assert 0 < out["collect_config_trained"]["active_uavs_per_env"] <= 6
