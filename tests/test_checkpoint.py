@@ -144,3 +144,27 @@ def test_resume_without_replay_refills_the_buffer(tmp_path):
     assert last["counters"]["transitions"] > first["counters"]["transitions"] + 200
     cfg_json = (run / "config.json").read_text()
     assert '"replay_restored": false' in cfg_json
+
+
+def test_bf16_export_acts_like_the_fp32_checkpoint_under_bf16_autocast(ckpt, tmp_path):
+    """A bf16-trained agent (autocast) rounds its fp32 weights to bf16 in every forward, so its bf16
+    export gives the same Q-values and actions (why the large centering network ships as bf16)."""
+    import numpy as np
+
+    from benchmark.env import VectorEnv, observe
+
+    path, trainer = ckpt  # smoke preset (fp32): run it as a bf16-trained agent would be
+    env = VectorEnv(num_envs=8, config=trainer.world, seed=3)
+    state = env.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        state, _, _ = env.step(rng.integers(0, 6, size=(8, trainer.world.max_uavs)))
+    obs = observe(state, trainer.world)
+    q, actions = {}, {}
+    for dtype in ("fp32", "bf16"):
+        pol = RTNPolicy.from_checkpoint(export_policy(path, tmp_path / f"p_{dtype}.pt", dtype), device="cpu",
+                                        precision="bf16")
+        q[dtype] = pol.q_values(obs)[2]
+        actions[dtype] = pol.act(state, obs)
+    assert len(q["fp32"]) > 0 and torch.equal(q["fp32"], q["bf16"])
+    assert np.array_equal(actions["fp32"], actions["bf16"])
