@@ -129,9 +129,8 @@ def section(args) -> dict:
     out["train_steps_per_s"] = by_mode[main]
     out["train_steps_per_s_by_mode"] = by_mode
     by_variant = {"global_local+centering": by_mode[main]}
-    for variant in ("none", "global_local", "centering"):
-        slow = variant in ("none", "centering")  # fewer timed steps for the large networks
-        n = 3 if quick else max(5, steps // (10 if variant == "centering" else 2 if slow else 1))
+    for variant, fewer in (("none", 2), ("global_local", 1), ("centering", 10)):  # fewer steps for large nets
+        n = 3 if quick else max(5, steps // fewer)
         by_variant[variant] = train_speed(cpu.precision, cpu.compile, steps=n, repeats=repeats,
                                           variant=variant)["steps_per_s"]
     out["train_steps_per_s_by_variant"] = by_variant

@@ -781,9 +781,9 @@ def cost_lines(plan: dict, todo_ids, parallel: int | None) -> list[str]:
     lines.append(f"  runs: {n} ({todo} to run), {each}, {all_steps:,} in all"
                  + (f" ({todo * steps_of[0]:,} to run)" if uniform else ""))
     # one rate per network (variant): the networks differ in cost per step
+    variants = [c["config"].get("variant", "global_local+centering") for c in cells]
     rates: dict[str, tuple[float | None, str]] = {}
-    for c in cells:
-        v = c["config"].get("variant", "global_local+centering")
+    for v, c in zip(variants, cells):
         if v in rates:
             continue
         if plan["rate"] is not None:
@@ -797,7 +797,7 @@ def cost_lines(plan: dict, todo_ids, parallel: int | None) -> list[str]:
         lines.append(f"  rate: {missing[0]}")
         lines.append("  hours = runs x gradient steps / rate / 3600; GPU-hours = hours x --gpus-per-run")
         return lines
-    seconds = [s / rates[c["config"].get("variant", "global_local+centering")][0] for s, c in zip(steps_of, cells)]
+    seconds = [s / rates[v][0] for s, v in zip(steps_of, variants)]
     hours = sum(seconds) / 3600
     left = sum(t for t, c in zip(seconds, cells) if c["id"] in todo_ids) / 3600
     for v, (r, src) in rates.items():

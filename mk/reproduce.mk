@@ -59,7 +59,7 @@ PF_FIG5_AGENTS := d1_2 d2_1 d2_2
 PF_RTN := $(RESULTS)/checkpoints/table2/global_local+centering/agent.pt
 
 $(foreach v,$(filter-out centering,$(PF_TABLE2_AGENTS)),$(eval $(call pf_agent,table2,$(v),$(v),shortest_path,1 1)))
-# Centering alone costs ~10x more per step: its budget is matched by wall-clock (results/experiments.json "note").
+# Centering alone costs ~8.5x more per step (bench): its budget is matched by wall-clock (results/experiments.json "note").
 $(eval $(call pf_agent,table2,centering,centering,shortest_path,1 1,--set total_gradient_steps=20000 --set checkpoint_interval=2000))
 # Ours, beside Table 2: RTN-Explorer choosing among all six actions (the safety controller handles "land").
 $(eval $(call pf_agent,table2,no_action_mask,global_local+centering,shortest_path,1 1,--set action_mask=false))

@@ -309,10 +309,11 @@ def training_wall_s(metrics: Path, gradient_steps) -> float | None:
     return last
 
 
-def run_record(checkpoint: Path | None) -> dict:
+def run_record(checkpoint: Path | None, gradient_steps=None) -> dict:
     """Training facts of a checkpoint from the run record next to it (run.json, else config.json):
     preset, budget (total gradient steps), gradient steps done, training wall-clock (wall_s, from
-    metrics.csv), where it came from. {} if none."""
+    metrics.csv, up to the record's gradient steps, else up to `gradient_steps` when given, e.g. as the
+    checkpoint states them), where it came from. {} if none."""
     if checkpoint is None:
         return {}
     for name in ("run.json", "config.json"):
@@ -338,7 +339,8 @@ def run_record(checkpoint: Path | None) -> dict:
         counters = raw.get("counters")
         if out["gradient_steps"] is None and isinstance(counters, dict):
             out["gradient_steps"] = counters.get("grad_steps")
-        out["wall_s"] = training_wall_s(checkpoint.parent / "metrics.csv", out["gradient_steps"])
+        steps = out["gradient_steps"] if out["gradient_steps"] is not None else gradient_steps
+        out["wall_s"] = training_wall_s(checkpoint.parent / "metrics.csv", steps)
         return {k: v for k, v in out.items() if v is not None}
     return {}
 

@@ -21,7 +21,7 @@ from pathlib import Path
 import pandas as pd
 
 from .experiments import (DEFAULT_RESULTS, METRICS, Entry, Experiment, atomic_write_text, episodes_csv, file_sha256,
-                          meta_path, read_meta, read_missing, reported_path, run_record, training_wall_s)
+                          meta_path, read_meta, read_missing, reported_path, run_record)
 
 SUMMARY_COLUMNS = ("experiment", "entry", "label", "policy", "variant", "penalty", "difficulty", "uavs", "metric",
                    "value", "ci_lo", "ci_hi", "n", "sd", "successes", "trials", "paper_value", "diff_points",
@@ -116,17 +116,12 @@ def build_summary(experiment: Experiment, results=DEFAULT_RESULTS, reported: pd.
         paper = paper_cells(reported, experiment.name, entry.paper)
         record = {}
         if entry.needs_checkpoint and frame is not None:
-            record = run_record(entry.checkpoint_path(results))
             facts = read_meta(meta_path(results, experiment.name, entry.name)).get("policy_info", {})
+            record = run_record(entry.checkpoint_path(results), gradient_steps=facts.get("gradient_steps"))
             for ours, theirs in (("preset", "preset"), ("gradient_steps", "gradient_steps")):
                 if record.get(ours) is None and facts.get(theirs) is not None:
                     record[ours] = facts[theirs]
                     record.setdefault("from_checkpoint", []).append(ours)
-            if record and entry.checkpoint_path(results) is not None:  # up to the steps the checkpoint holds
-                wall = training_wall_s(entry.checkpoint_path(results).parent / "metrics.csv",
-                                       record.get("gradient_steps"))
-                if wall is not None:
-                    record["wall_s"] = wall
         sha = ""
         if frame is not None and entry.needs_checkpoint:
             sha = str(frame["checkpoint_sha256"].iloc[0])
@@ -299,13 +294,14 @@ def _entry_line(entry: Entry, info: dict) -> str:
     n_text = ""
     if info["episodes"]:
         n_text = f"; N = {', '.join(map(str, info['episodes']))} episodes per UAV count"
+    note = f". {entry.note}" if entry.note else ""
     if status != OK:
-        return head + f"**{status}**: {info['detail']}" + (f". {entry.note}" if entry.note else "")
+        return head + f"**{status}**: {info['detail']}" + note
     if entry.is_baseline:
         return head + "baseline (no training)" + n_text
     sha = info["sha256"]
     return (head + f"checkpoint `{entry.checkpoint}` (sha256 `{sha[:12]}`), {_budget_text(info['record'])}"
-            + n_text + (f". {entry.note}" if entry.note else ""))
+            + n_text + note)
 
 
 def _metric_table(experiment: Experiment, rows, info, metric: str) -> list[str]:

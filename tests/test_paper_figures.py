@@ -83,7 +83,7 @@ def test_registry_matches_the_paper():
     assert [e.variant for e in rtn] == ["none", "global_local", "centering", "global_local+centering"]
     ours = [e for e in t2.entries if e.policy == "rtn" and not e.paper]
     assert [(e.name, e.train["set"]) for e in ours] == [("no_action_mask", ["action_mask=false"])]
-    # the centering-only network's budget is matched by wall-clock (SPEC: ~10x the cost per step), and says so
+    # the centering-only network's budget is matched by wall-clock (~8.5x the cost per step, bench), and says so
     centering = t2.entry("centering")
     assert centering.train["set"][0] == "total_gradient_steps=20000" and "wall-clock" in centering.note
     assert all(e.penalty == "shortest_path" and e.difficulty == (1, 1) and e.paper == e.variant for e in rtn)
