@@ -64,33 +64,16 @@ def build_train_parser() -> argparse.ArgumentParser:
 
 
 def parse_overrides(items) -> dict:
-    """["temperature=1.0", "compile=true", ...] -> typed {field: value} for `make_config`.
+    """["temperature=1.0", "compile=true", ...] -> typed {field: value} for `make_config`
+    (`agents.config.parse_field`: bool true/false/1/0, ints, floats, tuples comma-separated)."""
+    from agents.config import parse_field
 
-    Values are parsed by the field's type (bool: true/false/1/0; tuples: comma-separated ints)."""
-    from dataclasses import fields
-    from agents.config import TrainConfig
-
-    types = {f.name: type(getattr(PRESETS["paper"], f.name)) for f in fields(TrainConfig)}
     out = {}
     for item in items:
         name, sep, raw = item.partition("=")
         if not sep:
             raise ValueError(f"--set {item!r}: expected FIELD=VALUE")
-        if name not in types:
-            raise ValueError(f"--set {name}: unknown TrainConfig field; valid: {', '.join(sorted(types))}")
-        kind = types[name]
-        try:
-            if kind is bool:
-                if raw.lower() not in ("true", "false", "1", "0"):
-                    raise ValueError(raw)
-                value = raw.lower() in ("true", "1")
-            elif kind is tuple:
-                value = tuple(int(v) for v in raw.split(","))
-            else:
-                value = kind(raw)
-        except ValueError:
-            raise ValueError(f"--set {name}={raw!r}: not a valid {kind.__name__}") from None
-        out[name] = value
+        out[name.strip()] = parse_field(name.strip(), raw)
     return out
 
 

@@ -27,7 +27,7 @@ from dataclasses import asdict, dataclass, fields, replace
 from agents.processing import validate_variant
 from benchmark.env.config import PENALTIES, WORLD_PRESETS, check_choice, check_difficulty
 
-__all__ = ["TrainConfig", "PRESETS", "PRECISIONS", "COMPILE_MODES", "make_config", "config_from_dict",
+__all__ = ["TrainConfig", "PRESETS", "PRECISIONS", "COMPILE_MODES", "make_config", "config_from_dict", "parse_field",
            "preset_names"]
 
 #: Numeric modes of the forward/backward passes; master weights and optimizer state are always fp32.
@@ -280,6 +280,53 @@ PRESETS: dict[str, TrainConfig] = {"paper": PAPER, "cpu": CPU, "smoke": SMOKE}
 
 def preset_names() -> tuple[str, ...]:
     return tuple(PRESETS)
+
+
+_TRUE, _FALSE = ("true", "1", "yes", "on"), ("false", "0", "no", "off")
+
+
+def parse_field(name: str, value):
+    """A TrainConfig field's value from text (`--set NAME=VALUE`) or a JSON value, typed by the field.
+
+    bool: true/false, 1/0, yes/no, on/off; int: an integral number ("200000", "2e5"); float; tuple of
+    ints: comma-separated ("1,2") or a list; str: as given. Raises ValueError naming the field and,
+    for an unknown one, the valid names. The one parser of `python -m benchmark train --set` and
+    `python -m benchmark sweep --set` (and of a sweep config file's "set")."""
+    kinds = {f.name: type(getattr(PRESETS["paper"], f.name)) for f in fields(TrainConfig)}
+    if name not in kinds:
+        raise ValueError(f"--set {name}: unknown TrainConfig field; valid: {', '.join(sorted(kinds))}")
+    kind = kinds[name]
+    text = value.strip() if isinstance(value, str) else value
+    try:
+        if kind is bool:
+            if isinstance(text, bool):
+                return text
+            if str(text).lower() in _TRUE + _FALSE:
+                return str(text).lower() in _TRUE
+            raise ValueError
+        if kind is int:
+            if isinstance(text, bool) or float(text) != int(float(text)):
+                raise ValueError
+            return int(float(text))
+        if kind is float:
+            if isinstance(text, bool):
+                raise ValueError
+            return float(text)
+        if kind is tuple:
+            items = text.split(",") if isinstance(text, str) else list(text)
+            return tuple(parse_int(v) for v in items)
+        if not isinstance(text, str):
+            raise ValueError
+        return text
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(f"--set {name}={value!r}: not a valid {kind.__name__}") from None
+
+
+def parse_int(v) -> int:
+    """An integral number (int, or text/float with no fractional part) as int, else ValueError."""
+    if isinstance(v, bool) or float(v) != int(float(v)):
+        raise ValueError(v)
+    return int(float(v))
 
 
 def make_config(preset: str = "paper", **overrides) -> TrainConfig:

@@ -143,20 +143,11 @@ def _ints(flag: str, values, lo: int = 0, hi: int | None = None) -> list[int]:
     return list(dict.fromkeys(out))
 
 
-def _parse_bool(text: str) -> bool:
-    t = str(text).strip().lower()
-    if t in ("1", "true", "yes", "on"):
-        return True
-    if t in ("0", "false", "no", "off"):
-        return False
-    raise ValueError(f"{text!r} is not a boolean (true/false)")
-
-
-def _overrides(items, preset: str) -> dict:
+def _overrides(items) -> dict:
     """--set KEY=VALUE items (or a config file's {"key": value}) -> validated TrainConfig overrides."""
     from dataclasses import fields
 
-    from agents.config import PRESETS, TrainConfig
+    from agents.config import TrainConfig, parse_field
 
     names = sorted(f.name for f in fields(TrainConfig) if f.name not in RESERVED_FIELDS)
     pairs = []
@@ -168,28 +159,16 @@ def _overrides(items, preset: str) -> dict:
                 raise SweepError(f"--set {item!r}: expected KEY=VALUE")
             key, _, value = str(item).partition("=")
             pairs.append((key.strip(), value.strip()))
-    base = PRESETS.get(preset, PRESETS["paper"])
     out = {}
     for key, value in pairs:
         if key in RESERVED_FIELDS:
             raise SweepError(f"--set {key}: set it with {RESERVED_FIELDS[key]} instead")
         if key not in names:
             raise SweepError(f"--set {key!r} is not a TrainConfig field; allowed values: {', '.join(names)}")
-        kind = type(getattr(base, key))
         try:
-            if kind is bool:
-                value = value if isinstance(value, bool) else _parse_bool(value)
-            elif kind is int:
-                if isinstance(value, bool) or float(value) != int(float(value)):
-                    raise ValueError(f"{value!r} is not an integer")
-                value = int(float(value))
-            elif kind is float:
-                value = float(value)
-            else:
-                value = str(value)
-        except (TypeError, ValueError) as err:
-            raise SweepError(f"--set {key}={value!r}: {err}") from None
-        out[key] = value
+            out[key] = parse_field(key, value)
+        except ValueError as err:
+            raise SweepError(str(err)) from None
     return dict(sorted(out.items()))
 
 
@@ -271,10 +250,10 @@ def resolve(args: argparse.Namespace) -> dict:
     steps = pick("steps", None)[0]
     steps = PRESETS[preset].total_gradient_steps if steps is None else _ints("--steps", [steps], lo=1)[0]
     if "set" in picked:  # the file's overrides, then the flags' (per key)
-        overrides = {**_overrides(file.get("set") or {}, preset), **_overrides(given.get("set") or [], preset)}
+        overrides = {**_overrides(file.get("set") or {}), **_overrides(given.get("set") or [])}
         overrides = dict(sorted(overrides.items()))
     else:
-        overrides = _overrides(old.get("set") or {}, preset)
+        overrides = _overrides(old.get("set") or {})
     episodes = _ints("--episodes", [pick("episodes", 100)[0]], lo=1)[0]
     uavs = sorted(_ints("--uavs", pick("uavs", list(DEFAULT_UAVS))[0], lo=1, hi=6))
     eval_seed = _ints("--eval-seed", [pick("eval_seed", 0)[0]], lo=0)[0]

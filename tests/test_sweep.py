@@ -97,6 +97,25 @@ def test_bad_values_name_the_flag_and_the_allowed_values(tmp_path, capsys, argv,
     assert not (tmp_path / "s").exists()
 
 
+def test_sweep_and_train_parse_set_alike():
+    """`sweep --set` and `train --set` share one parser: the same text gives the same typed values,
+    and a config file's JSON values give them too."""
+    from agents.cli import parse_overrides
+
+    items = ["temperature=1.5", "compile=on", "num_envs=8", "lr=3e-5", "checkpoint_interval=2e4",
+             "precision=bf16", "save_replay=0"]
+    want = {"temperature": 1.5, "compile": True, "num_envs": 8, "lr": 3e-5, "checkpoint_interval": 20_000,
+            "precision": "bf16", "save_replay": False}
+    assert parse_overrides(items) == want == sweep._overrides(items)
+    assert sweep._overrides({"temperature": 1.5, "compile": True, "num_envs": 8.0, "lr": 3e-5,
+                             "checkpoint_interval": 20000, "precision": "bf16", "save_replay": False}) == want
+    for bad in ("num_envs=1.5", "compile=maybe", "temperature=true"):
+        with pytest.raises(ValueError, match="not a valid"):
+            parse_overrides([bad])
+        with pytest.raises(sweep.SweepError, match="not a valid"):
+            sweep._overrides([bad])
+
+
 def test_config_file_with_flag_overrides(tmp_path):
     cfg = tmp_path / "grid.json"
     cfg.write_text(json.dumps({"variants": ["none", "centering"], "penalties": "constant", "difficulties": [[2, 1]],
