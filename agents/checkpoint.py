@@ -29,6 +29,7 @@ from __future__ import annotations
 import hashlib
 import os
 import re
+import shutil
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -37,7 +38,7 @@ import torch
 
 __all__ = [
     "CheckpointError", "TRAIN_FORMAT", "REPLAY_FORMAT", "POLICY_FORMAT", "atomic_write", "save_checkpoint",
-    "load_checkpoint", "checkpoint_paths", "latest_checkpoint", "file_sha256", "export_policy",
+    "load_checkpoint", "checkpoint_paths", "latest_checkpoint", "file_sha256", "export_policy", "publish_run",
     "load_policy_weights", "check_same_network", "network_info",
 ]
 
@@ -234,6 +235,33 @@ def export_policy(checkpoint: str | os.PathLike, out: str | os.PathLike, dtype: 
     return Path(out)
 
 
+RUN_RECORD_FILES = ("metrics.csv", "eval.csv", "command.txt", "git.json")
+"""Files of a run folder copied beside its published checkpoint (those present), plus config.json as run.json."""
+
+
+def publish_run(run_dir: str | os.PathLike, out_dir: str | os.PathLike, dtype: str = "fp32") -> Path:
+    """Publish a training run: out_dir/agent.pt (export of its newest checkpoint), its run record
+    (config.json as run.json, metrics.csv, eval.csv, command.txt, git.json), checkpoints_at_stop.txt
+    (the files of its checkpoints/ folder at export time) and learning_curve.png. Returns agent.pt."""
+    from agents.curves import plot_run
+
+    run, out = Path(run_dir), Path(out_dir)
+    if not (run / "config.json").is_file():
+        raise CheckpointError(f"run_dir={str(run)!r} has no config.json (is it a training run folder?)")
+    src = latest_checkpoint(run)
+    out.mkdir(parents=True, exist_ok=True)
+    agent = export_policy(src, out / "agent.pt", dtype)
+    shutil.copyfile(run / "config.json", out / "run.json")
+    for name in RUN_RECORD_FILES:
+        if (run / name).is_file():
+            shutil.copyfile(run / name, out / name)
+    names = sorted(f.name for f in (run / "checkpoints").iterdir())
+    (out / "checkpoints_at_stop.txt").write_text("".join(f"{n}\n" for n in names))
+    if (run / "metrics.csv").is_file():
+        plot_run(run, out / "learning_curve.png")
+    return agent
+
+
 def load_policy_weights(path: str | os.PathLike) -> dict:
     """Body of a training checkpoint or a policy export, for inference: keys config, network, counters,
     online (state_dict, fp32), kind, and sha256 (of the file)."""
@@ -250,7 +278,8 @@ def load_policy_weights(path: str | os.PathLike) -> dict:
 
 
 def main(argv=None) -> int:
-    """``python -m agents.checkpoint export CKPT OUT [--dtype fp32|bf16]``; ``... check FILE``."""
+    """``python -m agents.checkpoint export CKPT OUT [--dtype fp32|bf16]``;
+    ``... publish RUN_DIR OUT_DIR [--dtype fp32|bf16]``; ``... check FILE``."""
     import argparse
 
     parser = argparse.ArgumentParser(prog="python -m agents.checkpoint", description=main.__doc__)
@@ -259,6 +288,10 @@ def main(argv=None) -> int:
     ex.add_argument("checkpoint", help="a ckpt_<step>.pt file, or a run folder (its newest checkpoint)")
     ex.add_argument("out")
     ex.add_argument("--dtype", default="fp32", choices=("fp32", "bf16"))
+    pub = sub.add_parser("publish", help="export a run's newest checkpoint with its run record and learning curve")
+    pub.add_argument("run_dir", help="a training run folder")
+    pub.add_argument("out_dir", help="folder for agent.pt, run.json, metrics.csv, ..., learning_curve.png")
+    pub.add_argument("--dtype", default="fp32", choices=("fp32", "bf16"))
     ck = sub.add_parser("check", help="validate a checkpoint file")
     ck.add_argument("path")
     args = parser.parse_args(argv)
@@ -269,6 +302,9 @@ def main(argv=None) -> int:
                 src = latest_checkpoint(src)
             out = export_policy(src, args.out, args.dtype)
             print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB) from {src}")
+        elif args.cmd == "publish":
+            out = publish_run(args.run_dir, args.out_dir, args.dtype)
+            print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB) and the run record of {args.run_dir}")
         else:
             body = load_checkpoint(args.path, (TRAIN_FORMAT, POLICY_FORMAT, REPLAY_FORMAT))
             print(f"{args.path}: valid; keys {sorted(body)}")

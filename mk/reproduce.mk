@@ -26,30 +26,25 @@ RUNS ?= runs
 PF = $(PYTHON) -m paper_figures
 
 # ---- trainer wiring -----------------------------------------------------------------------------
-# PLACEHOLDER: the trainer's export CLI is not final. `$(call PF_EXPORT,RUN_DIR,OUT)` must write the
-# small inference checkpoint of the finished run RUN_DIR to OUT (what `--policy rtn --checkpoint OUT`
-# loads); `$(call PF_RUN_RECORD,RUN_DIR,OUT)` must write its run record (JSON with the preset and the
-# gradient-step budget, read by `paper_figures report`: keys preset / total_gradient_steps at the top
-# level or under "train"). Today: agents.checkpoint's export of the newest checkpoint, and the run
-# folder's config.json copied as run.json.
+# `$(call PF_PUBLISH,RUN_DIR,OUT_DIR,DTYPE)` writes OUT_DIR/agent.pt (the inference export of the run's
+# newest checkpoint, what `--policy rtn --checkpoint` loads) and its run record beside it: run.json (the
+# run's config.json: preset, budget), metrics.csv, eval.csv, command.txt, git.json, checkpoints_at_stop.txt
+# and learning_curve.png (agents.checkpoint publish_run).
 PF_TRAIN = $(PYTHON) -m benchmark train --preset $(PRESET)
 PF_RESUME = $(PYTHON) -m benchmark train --resume
-PF_EXPORT = $(PYTHON) -m agents.checkpoint export $(1) $(2)
-PF_RUN_RECORD = cp $(1)/config.json $(2)
+PF_PUBLISH = $(PYTHON) -m agents.checkpoint publish $(1) $(2) --dtype $(3)
 
-# $(call pf_agent,EXPERIMENT,ENTRY,VARIANT,PENALTY,D_M D_T[,EXTRA TRAIN FLAGS]): the rule that makes one checkpoint.
-# Order-only on $(STAMP): reinstalling the venv never retrains. A killed run is resumed.
+# $(call pf_agent,EXPERIMENT,ENTRY,VARIANT,PENALTY,D_M D_T,DTYPE[,EXTRA TRAIN FLAGS]): the rule that makes one
+# checkpoint. Order-only on $(STAMP): reinstalling the venv never retrains. A killed run is resumed.
 define pf_agent
 $(RESULTS)/checkpoints/$(1)/$(2)/agent.pt: | $(STAMP)
 	@if ls $(RUNS)/$(1)/$(2)/checkpoints/ckpt_*.pt >/dev/null 2>&1; then \
 	  echo "$(PF_RESUME) $(RUNS)/$(1)/$(2)"; $(PF_RESUME) $(RUNS)/$(1)/$(2); \
 	else \
-	  echo "$(PF_TRAIN) --variant $(3) --penalty $(4) --difficulty $(5) --out $(RUNS)/$(1)/$(2) $(6)"; \
-	  $(PF_TRAIN) --variant $(3) --penalty $(4) --difficulty $(5) --out $(RUNS)/$(1)/$(2) $(6); \
+	  echo "$(PF_TRAIN) --variant $(3) --penalty $(4) --difficulty $(5) --out $(RUNS)/$(1)/$(2) $(7)"; \
+	  $(PF_TRAIN) --variant $(3) --penalty $(4) --difficulty $(5) --out $(RUNS)/$(1)/$(2) $(7); \
 	fi
-	mkdir -p $$(@D)
-	$$(call PF_EXPORT,$(RUNS)/$(1)/$(2),$$@)
-	$$(call PF_RUN_RECORD,$(RUNS)/$(1)/$(2),$$(@D)/run.json)
+	$$(call PF_PUBLISH,$(RUNS)/$(1)/$(2),$$(@D),$(6))
 endef
 
 # The agents (results/experiments.json "train"; tests/test_paper_figures.py checks the two agree).
@@ -58,13 +53,14 @@ PF_FIG4_AGENTS := constant euclidean manhattan
 PF_FIG5_AGENTS := d1_2 d2_1 d2_2
 PF_RTN := $(RESULTS)/checkpoints/table2/global_local+centering/agent.pt
 
-$(foreach v,$(filter-out centering,$(PF_TABLE2_AGENTS)),$(eval $(call pf_agent,table2,$(v),$(v),shortest_path,1 1)))
-# Centering alone costs ~8.5x more per step (bench): its budget is matched by wall-clock (results/experiments.json "note").
-$(eval $(call pf_agent,table2,centering,centering,shortest_path,1 1,--set total_gradient_steps=20000 --set checkpoint_interval=2000))
+$(foreach v,$(filter-out centering,$(PF_TABLE2_AGENTS)),$(eval $(call pf_agent,table2,$(v),$(v),shortest_path,1 1,fp32)))
+# Centering alone costs ~8.5x more per step (bench): its budget is matched by wall-clock (results/experiments.json
+# "note"); its 12.5 M weights are published in bf16 (25 MB; the network acts in bf16 autocast either way).
+$(eval $(call pf_agent,table2,centering,centering,shortest_path,1 1,bf16,--set total_gradient_steps=20000 --set checkpoint_interval=2000))
 # Ours, beside Table 2: RTN-Explorer choosing among all six actions (the safety controller handles "land").
-$(eval $(call pf_agent,table2,no_action_mask,global_local+centering,shortest_path,1 1,--set action_mask=false))
-$(foreach p,$(PF_FIG4_AGENTS),$(eval $(call pf_agent,fig4,$(p),global_local+centering,$(p),1 1)))
-$(foreach d,$(PF_FIG5_AGENTS),$(eval $(call pf_agent,fig5,$(d),global_local+centering,shortest_path,$(subst _, ,$(patsubst d%,%,$(d))))))
+$(eval $(call pf_agent,table2,no_action_mask,global_local+centering,shortest_path,1 1,fp32,--set action_mask=false))
+$(foreach p,$(PF_FIG4_AGENTS),$(eval $(call pf_agent,fig4,$(p),global_local+centering,$(p),1 1,fp32)))
+$(foreach d,$(PF_FIG5_AGENTS),$(eval $(call pf_agent,fig5,$(d),global_local+centering,shortest_path,$(subst _, ,$(patsubst d%,%,$(d))),fp32)))
 
 .PHONY: table2 fig3 fig4 fig5 reproduce thresholds check-thresholds train-table2 train-fig4 train-fig5
 

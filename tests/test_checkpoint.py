@@ -168,3 +168,24 @@ def test_bf16_export_acts_like_the_fp32_checkpoint_under_bf16_autocast(ckpt, tmp
         actions[dtype] = pol.act(state, obs)
     assert len(q["fp32"]) > 0 and torch.equal(q["fp32"], q["bf16"])
     assert np.array_equal(actions["fp32"], actions["bf16"])
+
+
+def test_publish_writes_the_export_and_the_run_record(tmp_path):
+    """`publish`: agent.pt that loads as a policy, the run record files, the checkpoint list, the curve."""
+    from agents.checkpoint import main, publish_run
+    from agents.trainer import train
+
+    cfg = make_config("smoke", world="tight", buffer_size=400, batch_size=8, total_gradient_steps=4,
+                      checkpoint_interval=2, log_interval=2, eval_episodes=0)
+    run = train(cfg, tmp_path / "run", progress=False)
+    out = tmp_path / "published"
+    assert main(["publish", str(run), str(out), "--dtype", "bf16"]) == 0
+    assert RTNPolicy.from_checkpoint(out / "agent.pt", device="cpu").net is not None
+    assert load_checkpoint(out / "agent.pt", POLICY_FORMAT)["weights_dtype"] == "bf16"
+    for name in ("run.json", "metrics.csv", "command.txt", "git.json", "learning_curve.png"):
+        assert (out / name).is_file(), name
+    assert (out / "run.json").read_bytes() == (run / "config.json").read_bytes()
+    listed = (out / "checkpoints_at_stop.txt").read_text().split()
+    assert listed == sorted(p.name for p in (run / "checkpoints").iterdir()) and "ckpt_000000004.pt" in listed
+    with pytest.raises(CheckpointError, match="config.json"):
+        publish_run(tmp_path / "nothing", tmp_path / "x")
