@@ -130,6 +130,7 @@ class Entry:
     train: dict | None = None
     train_target: str | None = None
     note: str | None = None  # shown under the entry's line in the table (e.g. how its budget was chosen)
+    trained_difficulty: tuple[int, int] | None = None  # the checkpoint's training difficulty, if not `difficulty`
 
     @property
     def is_baseline(self) -> bool:
@@ -142,6 +143,16 @@ class Entry:
     @property
     def difficulty_text(self) -> str:
         return f"{self.difficulty[0]},{self.difficulty[1]}"
+
+    @property
+    def training_difficulty(self) -> tuple[int, int]:
+        """The difficulty the entry's checkpoint was trained at (evaluated at `difficulty`)."""
+        return self.trained_difficulty or self.difficulty
+
+    @property
+    def is_transfer(self) -> bool:
+        """An agent evaluated at another difficulty than it was trained at."""
+        return self.training_difficulty != self.difficulty
 
     def checkpoint_path(self, results) -> Path | None:
         return resolve(self.checkpoint, results) if self.checkpoint else None
@@ -197,12 +208,14 @@ def _entry(exp: str, raw: dict) -> Entry:
         raise RegistryError(f"{where}: penalty {raw['penalty']!r}; allowed: {', '.join(PENALTIES)}")
     try:
         difficulty = check_difficulty(raw["difficulty"])
+        trained = check_difficulty(raw["trained_difficulty"]) if "trained_difficulty" in raw else None
     except ValueError as err:
         raise RegistryError(f"{where}: {err}") from None
     entry = Entry(experiment=exp, name=name, label=str(raw.get("label", name)), policy=raw["policy"],
                   penalty=raw["penalty"], difficulty=difficulty, variant=str(raw.get("variant", "") or ""),
                   inner=raw.get("inner"), checkpoint=raw.get("checkpoint"), paper=raw.get("paper"),
-                  train=raw.get("train"), train_target=raw.get("train_target"), note=raw.get("note"))
+                  train=raw.get("train"), train_target=raw.get("train_target"), note=raw.get("note"),
+                  trained_difficulty=trained)
     if entry.needs_checkpoint and not entry.checkpoint:
         raise RegistryError(f"{where}: policy {entry.policy!r} needs a 'checkpoint' path")
     return entry
@@ -395,8 +408,8 @@ def _check_trained_for(entry: Entry, info: dict) -> str | None:
     if info.get("penalty") and info["penalty"] != entry.penalty:
         problems.append(f"trained with penalty {info['penalty']!r} (registry: {entry.penalty!r})")
     d = info.get("difficulty")
-    if d and tuple(int(v) for v in d) != entry.difficulty:
-        problems.append(f"trained at difficulty {list(d)} (registry: {list(entry.difficulty)})")
+    if d and tuple(int(v) for v in d) != entry.training_difficulty:
+        problems.append(f"trained at difficulty {list(d)} (registry: {list(entry.training_difficulty)})")
     return "; ".join(problems) or None
 
 

@@ -204,7 +204,8 @@ def _figure_fig5(plt, experiment, rows, info, claims):
             diffs.append(e.difficulty)
     fig, axes = plt.subplots(2, len(diffs), figsize=(3.0 * len(diffs), 5.8), squeeze=False, sharey=True)
     policy_colors = {"rtn": PALETTE[0], **BASELINE_COLORS}
-    colors = {e.name: policy_colors.get(e.policy, PALETTE[1]) for e in experiment.entries}
+    colors = {e.name: PALETTE[2] if e.is_transfer else policy_colors.get(e.policy, PALETTE[1])
+              for e in experiment.entries}
     claims = _with_colors(claims, {})  # one RTN color: bounds in dark red
     for col, d in enumerate(diffs):
         group = [e for e in experiment.entries if e.difficulty == d]
@@ -218,17 +219,23 @@ def _figure_fig5(plt, experiment, rows, info, claims):
                 ax.set_ylabel("")
     # one legend: one patch per policy (colors do not depend on the difficulty), then what has no numbers yet
     from matplotlib.patches import Patch
+    def kind(e):  # one legend patch per kind of bar
+        return (e.policy, e.training_difficulty) if e.is_transfer else (e.policy, None)
+
     firsts, seen = [], set()
     for e in experiment.entries:
-        if e.policy not in seen:
-            seen.add(e.policy)
+        if kind(e) not in seen:
+            seen.add(kind(e))
             firsts.append(e)
-    generic = {"rtn": "RTN-Explorer", "frontier": "Frontier (baseline)", "random": "Random (baseline)"}
+    generic = {"rtn": "RTN-Explorer (trained at each difficulty)", "frontier": "Frontier (baseline)",
+               "random": "Random (baseline)"}
     handles = []
     for e in firsts:
         hatch = "//" if e.policy == "random" else None
+        label = (f"{generic.get(e.policy, e.policy).split(' (')[0]} trained at [{e.training_difficulty[0]},"
+                 f"{e.training_difficulty[1]}] (ours)" if e.is_transfer else generic.get(e.policy, e.policy))
         handles.append(Patch(facecolor=colors[e.name], hatch=hatch, edgecolor="#777777" if hatch else colors[e.name],
-                             label=generic.get(e.policy, e.policy)))
+                             label=label))
     untrained = [f"{e.label} ({info.get(e.name, {}).get('status', 'not evaluated yet')})" for e in experiment.entries
                  if not any(_isnum(r["value"]) for r in rows if r["entry"] == e.name)]
     if untrained:

@@ -289,6 +289,8 @@ def _entry_line(entry: Entry, info: dict) -> str:
     if entry.variant:
         what += f", variant `{entry.variant}`"
     what += f", penalty `{entry.penalty}`, difficulty [{entry.difficulty_text}]"
+    if entry.is_transfer:
+        what += f", trained at [{entry.training_difficulty[0]},{entry.training_difficulty[1]}]"
     head = f"- **{entry.label}** ({what}): "
     status = info["status"]
     n_text = ""

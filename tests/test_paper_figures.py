@@ -98,7 +98,12 @@ def test_registry_matches_the_paper():
     assert {e.penalty for e in reg["fig4"].entries if e.policy == "rtn"} == {"shortest_path", "constant", "euclidean",
                                                                              "manhattan"}
     assert reg["fig5"].entry("d1_1").checkpoint == RTN
-    assert sorted(e.difficulty for e in reg["fig5"].entries if e.policy == "rtn") == [(1, 1), (1, 2), (2, 1), (2, 2)]
+    trained = [e for e in reg["fig5"].entries if e.policy == "rtn" and not e.is_transfer]
+    assert sorted(e.difficulty for e in trained) == [(1, 1), (1, 2), (2, 1), (2, 2)]
+    # ours beside Fig. 5: the [1,1] agent evaluated at the three other difficulties
+    transfer = [e for e in reg["fig5"].entries if e.is_transfer]
+    assert sorted(e.difficulty for e in transfer) == [(1, 2), (2, 1), (2, 2)]
+    assert all(e.checkpoint == RTN and e.training_difficulty == (1, 1) and not e.train for e in transfer)
     # every claim names an existing reported.csv row
     reported = pd.read_csv(REPO / "results" / "paper" / "reported.csv", dtype=str)
     for exp in reg.values():
@@ -344,3 +349,18 @@ def test_run_record_reads_training_wall_clock_up_to_the_checkpoint(tmp_path):
     assert "20 gradient steps done, 250 s of training wall-clock" in _budget_text(rec)
     (tmp_path / "metrics.csv").write_text("grad_step,loss\n10,0.5\n")  # no wall_s column: left out
     assert "wall_s" not in run_record(ckpt)
+
+
+def test_transfer_entries_accept_the_training_difficulty_only():
+    """Fig. 5's rtn11_* entries evaluate the [1,1] agent at another difficulty: a checkpoint trained at
+    [1,1] is theirs, one trained at [2,2] is not; the trained-per-difficulty entry wants [2,2]."""
+    from paper_figures.experiments import _check_trained_for
+    fig5 = load_registry()["fig5"]
+    info = {"variant": "global_local+centering", "penalty": "shortest_path"}
+    transfer, own = fig5.entry("rtn11_d2_2"), fig5.entry("d2_2")
+    assert transfer.is_transfer and transfer.difficulty == (2, 2) and transfer.training_difficulty == (1, 1)
+    assert not own.is_transfer
+    assert _check_trained_for(transfer, {**info, "difficulty": [1, 1]}) is None
+    assert "trained at difficulty [2, 2] (registry: [1, 1])" in _check_trained_for(transfer, {**info, "difficulty": [2, 2]})
+    assert _check_trained_for(own, {**info, "difficulty": [2, 2]}) is None
+    assert "registry: [2, 2]" in _check_trained_for(own, {**info, "difficulty": [1, 1]})
