@@ -17,7 +17,9 @@ Figures (each the median of `args.repeats` timed repeats after a warm-up):
   (32 environments: observation, processing into packed views, one batched bf16 forward for the
   soft-max actions of every active UAV, environment step, buffer insert), with a freshly initialised
   network; ``collect_agent_transitions_per_s_trained``: the same step with the committed
-  RTN-Explorer checkpoint acting (more UAVs in flight per step, as during most of training).
+  RTN-Explorer checkpoint acting (more UAVs in flight per step, as during most of training), and
+  (not with ``--quick``) the same with 2 threads instead of 1 (both cores on one collection):
+  ``collect_agent_transitions_per_s_trained_2_threads``.
 * ``replay_bytes_per_transition``: bytes per stored transition for RTN-Explorer (x 50,000 = buffer).
 """
 from __future__ import annotations
@@ -70,15 +72,18 @@ def train_speed(precision: str, compile: bool, steps: int = 100, repeats: int = 
     return {"steps_per_s": statistics.median(rates), "best_steps_per_s": max(rates), "first_call_s": first}
 
 
-def collect_speed(steps: int = 200, repeats: int = 3, weights: str | None = None) -> dict:
+def collect_speed(steps: int = 200, repeats: int = 3, weights: str | None = None, threads: int | None = None) -> dict:
     """Transitions per second of the cpu preset's behaviour-policy collection step.
 
     weights: a checkpoint (training or export) of RTN-Explorer whose online network acts instead of
     a freshly initialised one. The cost of a step is mostly fixed (one batched forward, the
     environment step), so the rate grows with the number of UAVs still flying: a fresh network lands
     or crashes most of its UAVs early, a trained one keeps them exploring as during training.
-    Also returns active_uavs_per_env (mean transitions per environment step) and ms_per_step."""
+    threads: torch threads (default: the preset's). Also returns active_uavs_per_env (mean transitions
+    per environment step) and ms_per_step."""
     cfg = replace(make_config("cpu"), buffer_size=20_000, compile=False)
+    if threads is not None:
+        cfg = replace(cfg, threads=threads)
     t = _trainer(cfg)
     if weights is not None:
         from agents.checkpoint import load_policy_weights
@@ -149,6 +154,11 @@ def section(args) -> dict:
         out["collect_config_trained"] = {"network": str(RTN_CHECKPOINT.relative_to(ROOT)),
                                          "active_uavs_per_env": c["active_uavs_per_env"],
                                          "ms_per_step": c["ms_per_step"]}
+        if not quick:  # both cores on one collection (training runs use 1 thread each, two at a time)
+            other = 2 if cpu.threads == 1 else 1
+            c = collect_speed(steps=200, repeats=repeats, weights=str(RTN_CHECKPOINT), threads=other)
+            out[f"collect_agent_transitions_per_s_trained_{other}_threads"] = c["transitions_per_s"]
+            torch.set_num_threads(cpu.threads)
     return out
 
 
