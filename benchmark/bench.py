@@ -20,7 +20,6 @@ from .env import VectorEnv, WorldConfig
 # takes the parsed arguments (it may read args.quick and args.repeats) and returns a dict of figures.
 SECTIONS: dict[str, str] = {
     "train": "agents.bench:section",        # train_steps_per_s, collect_agent_transitions_per_s, replay_bytes_per_transition
-    "eval": "benchmark.evaluate:bench_section",  # eval_agent_steps_per_s, baseline episodes per minute
 }
 
 
@@ -93,6 +92,70 @@ def bench_record(episodes: int = 16, num_uavs: int = 4, repeats: int = 5, seed: 
                               "mean_steps": float(np.mean(metrics["steps"])), "repeats": repeats}}
 
 
+def _episodes_per_min(policy, config: WorldConfig, episodes: int, uavs: int, repeats: int) -> float:
+    """Median over `repeats` of episodes per minute: generate + run `episodes` batched episodes."""
+    from .env import sample_episodes
+    from .evaluate import run_episodes
+
+    rates = []
+    for r in range(repeats):
+        t0 = time.perf_counter()
+        run_episodes(policy, sample_episodes(r, np.arange(episodes), config, num_uavs=uavs), config)
+        rates.append(episodes * 60.0 / (time.perf_counter() - t0))
+    return statistics.median(rates)
+
+
+def _agent_steps_per_s(num_envs: int, uavs: int, iters: int, repeats: int, precision: str = "bf16") -> float:
+    """Greedy `RTNPolicy.act` over every active UAV of `num_envs` envs (random weights: the speed does
+    not depend on them): agent-steps per second. precision: that of the policy (a checkpoint runs in
+    its training precision; the `cpu` preset trains in bf16, `paper` in fp32)."""
+    from agents.network import QNetwork
+    from agents.policy import RTNPolicy
+
+    from .env import observe, reset, sample_episodes
+
+    config = WorldConfig()
+    state = reset(sample_episodes(0, np.arange(num_envs), config, num_uavs=uavs), config)
+    variant = "global_local+centering"
+    policy = RTNPolicy(QNetwork(variant).eval(), {"variant": variant, "precision": precision, "channels_last": True},
+                       device="cpu")
+    obs = observe(state, config)
+    policy.begin(state, np.arange(num_envs))
+    agents_per_call = int(state.active.sum())
+    policy.act(state, obs)
+    rates = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(iters):
+            policy.act(state, obs)
+        rates.append(iters * agents_per_call / (time.perf_counter() - t0))
+    return statistics.median(rates)
+
+
+def bench_eval(quick: bool = False, repeats: int = 5) -> dict:
+    """Speed of evaluation: baseline episodes per minute (4 UAVs, batched) and greedy RTN-Explorer
+    agent-steps per second (64 envs x 4 UAVs in one batch, bf16 and fp32)."""
+    import torch
+
+    from .env import world_preset
+    from .registry import make_policy
+
+    repeats = 1 if quick else max(1, repeats)
+    episodes, uavs, num_envs, iters = (16 if quick else 64), 4, 64, (2 if quick else 10)
+    config = world_preset("paper")
+    return {
+        "frontier_episodes_per_min": _episodes_per_min(make_policy("frontier", world_config=config), config,
+                                                       episodes, uavs, repeats),
+        "random_episodes_per_min": _episodes_per_min(make_policy("random"), config, episodes, uavs, repeats),
+        "eval_agent_steps_per_s": _agent_steps_per_s(num_envs, uavs, iters, repeats, "bf16"),
+        "eval_agent_steps_per_s_fp32": _agent_steps_per_s(num_envs, uavs, iters, repeats, "fp32"),
+        "eval_config": {"baseline_episodes": episodes, "uavs": uavs, "world": "paper", "repeats": repeats,
+                        "agent_batch": f"{num_envs} envs x {uavs} UAVs",
+                        "agent_timed": "agents.policy.RTNPolicy.act (greedy, global_local+centering, random weights, cpu)",
+                        "torch_threads": torch.get_num_threads()},
+    }
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmark bench", description=__doc__)
     parser.add_argument("--json", action="store_true", help="print one JSON object (default: also one)")
@@ -101,6 +164,7 @@ def main(argv=None) -> int:
     parser.add_argument("--quick", action="store_true", help="short runs (smoke test of the benchmark itself)")
     args = parser.parse_args(argv)
     sections = {"env": lambda a: bench_env(steps=200 if a.quick else 2000, repeats=a.repeats),
+                "eval": lambda a: bench_eval(quick=a.quick, repeats=a.repeats),
                 "record": lambda a: bench_record(episodes=4 if a.quick else 16, repeats=1 if a.quick else a.repeats)}
     sections.update({name: (lambda a, ref=ref: _load(ref)(a)) for name, ref in SECTIONS.items()})
     wanted = args.only if args.only else list(sections)

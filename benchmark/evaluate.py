@@ -5,16 +5,14 @@ index, for every UAV count: `sample_episodes` with a fixed `num_uavs`). Episodes
 through the vectorised core with no auto-reset: reset a batch, `policy.begin(state, all envs)`, then
 observe -> act -> step until every episode of the batch is done.
 
-This module takes a Policy object and never imports agents/ or baselines/ (except `bench_section`,
-wiring code that times them); `benchmark.registry` builds policies from names.
+This module takes a Policy object and never imports agents/ or baselines/; `benchmark.registry` builds
+policies from names (its speed is timed by `python -m benchmark bench`'s "eval" section).
 """
 from __future__ import annotations
 
 import argparse
 import os
-import statistics
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -282,97 +280,3 @@ def main_evaluate(argv=None) -> int:
 
 
 main = main_evaluate
-
-
-# ------------------------------------------------------------------------------------------------
-# `python -m benchmark bench` section
-
-
-def _episodes_per_min(policy, config: WorldConfig, episodes: int, uavs: int, repeats: int) -> float:
-    """Median over `repeats` of episodes per minute: generate + run `episodes` batched episodes."""
-    rates = []
-    for r in range(repeats):
-        t0 = time.perf_counter()
-        run_episodes(policy, sample_episodes(r, np.arange(episodes), config, num_uavs=uavs), config)
-        rates.append(episodes * 60.0 / (time.perf_counter() - t0))
-    return statistics.median(rates)
-
-
-def _agent_steps_per_s(num_envs: int, uavs: int, iters: int, repeats: int,
-                       precision: str = "bf16") -> tuple[float, str]:
-    """Greedy Q-network inference over every active UAV of `num_envs` envs: agent-steps per second.
-
-    precision: that of the policy (RTNPolicy runs a checkpoint in its training precision; the `cpu`
-    preset trains in bf16, `paper` in fp32)."""
-    import torch
-    config = WorldConfig()
-    state = reset(sample_episodes(0, np.arange(num_envs), config, num_uavs=uavs), config)
-    from agents.network import QNetwork
-    variant = "global_local+centering"
-    net = QNetwork(variant).eval()  # random weights: the speed does not depend on them
-    obs = observe(state, config)
-    try:
-        from agents.policy import RTNPolicy  # the real evaluation policy, when it exists
-        policy = RTNPolicy(net, {"variant": variant, "precision": precision, "channels_last": True}, device="cpu")
-    except (ImportError, TypeError, ValueError, KeyError):
-        policy = None
-    if policy is not None:
-        policy.begin(state, np.arange(num_envs))
-
-        def once():
-            policy.act(state, obs)
-        what = f"agents.policy.RTNPolicy.act (greedy, {variant}, {precision}, random weights, cpu)"
-    else:
-        from agents.processing import process
-        env, slot = np.nonzero(obs.active)
-        maps = torch.from_numpy(obs.maps[env])
-        pos = torch.from_numpy(obs.position[env, slot])
-        scalar = torch.from_numpy(obs.energy[env, slot])
-
-        def once():
-            with torch.inference_mode():
-                net(process(maps, pos, variant), scalar).argmax(dim=1)
-        what = f"agents.processing.process + QNetwork({variant!r}) + argmax under inference_mode"
-    agents_per_call = int(state.active.sum())
-    once()
-    rates = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(iters):
-            once()
-        rates.append(iters * agents_per_call / (time.perf_counter() - t0))
-    return statistics.median(rates), what
-
-
-def bench_section(args) -> dict:
-    """Speed figures of evaluation: baseline episodes per minute (4 UAVs, batched) and greedy
-    Q-network agent-steps per second (64 envs x 4 UAVs in one batch)."""
-    from baselines.frontier import FrontierPolicy
-    from baselines.random_policy import RandomPolicy
-    quick = bool(getattr(args, "quick", False))
-    repeats = 1 if quick else max(1, int(getattr(args, "repeats", 5)))
-    episodes, uavs, num_envs = (16 if quick else 64), 4, 64
-    config = world_preset("paper")
-    out = {
-        "frontier_episodes_per_min": _episodes_per_min(FrontierPolicy(world_config=config), config, episodes, uavs,
-                                                       repeats),
-        "random_episodes_per_min": _episodes_per_min(RandomPolicy(0), config, episodes, uavs, repeats),
-    }
-    try:
-        rate, what = _agent_steps_per_s(num_envs, uavs, 2 if quick else 10, repeats, "bf16")
-        out["eval_agent_steps_per_s"] = rate
-        out["eval_agent_steps_per_s_fp32"] = _agent_steps_per_s(num_envs, uavs, 2 if quick else 10, repeats, "fp32")[0]
-    except ImportError as err:
-        what = f"skipped: {err}"
-    out["eval_config"] = {"baseline_episodes": episodes, "uavs": uavs, "world": "paper", "repeats": repeats,
-                          "agent_batch": f"{num_envs} envs x {uavs} UAVs", "agent_timed": what,
-                          "torch_threads": _torch_threads()}
-    return out
-
-
-def _torch_threads():
-    try:
-        import torch
-        return torch.get_num_threads()
-    except ImportError:
-        return None

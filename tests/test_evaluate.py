@@ -222,8 +222,8 @@ def test_cli_through_the_benchmark_entry_point(capsys, tmp_path):
 
 
 def test_bench_section_quick():
-    from benchmark.evaluate import bench_section
-    out = bench_section(types.SimpleNamespace(quick=True, repeats=1))
+    from benchmark.bench import bench_eval
+    out = bench_eval(quick=True)
     assert out["frontier_episodes_per_min"] > 0 and out["random_episodes_per_min"] > 0
     assert out["eval_agent_steps_per_s"] > 0
 
