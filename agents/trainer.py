@@ -56,8 +56,9 @@ from agents.checkpoint import (REPLAY_FORMAT, TRAIN_FORMAT, CheckpointError, che
                                latest_checkpoint, load_checkpoint, network_info, save_checkpoint, export_policy)
 from agents.config import TrainConfig, config_from_dict
 from agents.network import QNetwork, count_parameters
-from agents.policy import (LAND, RTNPolicy, autocast, batched_q, landing_available, mask_unavailable, pack_active,
-                           resolve_device, sample_actions, softmax_policy, world_energy_scale)
+from agents.policy import (LAND, RTNPolicy, acting_copy, autocast, batched_q, landing_available, mask_unavailable,
+                           pack_active, resolve_device, sample_actions, softmax_policy, sync_acting_copy,
+                           world_energy_scale)
 from agents.processing import views_to_float
 from agents.replay import ReplayBuffer
 from benchmark.env import NUM_ACTIONS, EnvState, VectorEnv, observe, world_preset
@@ -259,6 +260,7 @@ class Trainer:
         if cfg.channels_last:
             self.online = self.online.to(memory_format=torch.channels_last)
         self.target = copy.deepcopy(self.online)
+        self._acting = acting_copy(self.online, cfg.precision)  # collection's network: bf16 weights under bf16
         for p in self.target.parameters():
             p.requires_grad_(False)
         fused = bool(cfg.fused_adam)
@@ -316,7 +318,8 @@ class Trainer:
                 avail[:, LAND] = land_ok
                 actions = sample_actions(avail / avail.sum(1, keepdims=True), self.policy_rng)
         else:  # Eq. 28: soft-max over Q / beta, one batched forward for all active UAVs
-            q = batched_q(self.online, packed, energy, cfg.variant, g=cfg.global_cell,
+            sync_acting_copy(self._acting, self.online)
+            q = batched_q(self._acting, packed, energy, cfg.variant, g=cfg.global_cell,
                           energy_scale=self.energy_scale, device=self.device,
                           precision=cfg.precision, channels_last=cfg.channels_last, pad=cfg.inference_pad,
                           max_rows=cfg.num_envs * self.num_uavs)

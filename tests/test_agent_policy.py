@@ -74,3 +74,46 @@ def test_from_run_folder_and_sampling_mode(checkpoint):
     state = VectorEnv(3, world, seed=0).reset()
     a = pol.act(state, observe(state, world))
     assert a.shape == (3, 6)
+
+
+def test_bf16_acting_copy_gives_the_autocast_q_values_and_leaves_the_network_alone():
+    """A bf16 copy of the weights acts bit-identically to the fp32 network under bf16 autocast, also
+    after the fp32 weights change and the copy is synced; the fp32 network itself is not converted."""
+    from agents.network import QNetwork
+    from agents.policy import acting_copy, autocast, sync_acting_copy
+
+    torch.manual_seed(0)
+    net = QNetwork("global_local+centering").eval()
+    copy_ = acting_copy(net, "bf16")
+    assert acting_copy(net, "fp32") is net
+    assert copy_ is not net and all(p.dtype == torch.bfloat16 for p in copy_.parameters())
+    assert all(p.dtype == torch.float32 for p in net.parameters())
+    xs = tuple(torch.rand(20, c, h, w) for c, h, w in net.branch_shapes)
+    en = torch.rand(20)
+    for _ in range(2):
+        with torch.inference_mode(), autocast(torch.device("cpu"), "bf16"):
+            ref, got = net(xs, en), copy_(xs, en)
+        assert torch.equal(ref, got)
+        with torch.no_grad():
+            for p in net.parameters():
+                p.add_(torch.randn_like(p) * 0.01)  # a gradient step changes the weights ...
+        with torch.inference_mode(), autocast(torch.device("cpu"), "bf16"):
+            assert not torch.equal(net(xs, en), copy_(xs, en))
+        sync_acting_copy(copy_, net)  # ... and the copy follows
+
+
+def test_bf16_policy_acts_like_autocast_on_the_fp32_network(checkpoint):
+    path, trainer = checkpoint
+    env = VectorEnv(num_envs=4, config=world_preset("tight"), seed=5, difficulty=(2, 1), num_uavs=3)
+    obs = observe(env.reset(), env.config)
+    fp32 = RTNPolicy(trainer.online, trainer.cfg, device="cpu", precision="fp32")
+    bf16 = RTNPolicy(trainer.online, trainer.cfg, device="cpu", precision="bf16")
+    assert all(p.dtype == torch.float32 for p in trainer.online.parameters())
+    from agents.policy import batched_q, pack_active
+
+    envs, uavs, packed, energy = pack_active(obs, fp32.variant, fp32.g, fp32.l, fp32.energy_scale)
+    with torch.inference_mode():
+        ref = batched_q(trainer.online, packed, energy, fp32.variant, g=fp32.g, energy_scale=fp32.energy_scale,
+                        device=torch.device("cpu"), precision="bf16", max_rows=obs.active.size, pad=fp32.pad)
+    assert torch.equal(bf16.q_values(obs)[2], ref)
+    assert not torch.equal(fp32.q_values(obs)[2], ref)  # fp32 acts without rounding
