@@ -160,7 +160,7 @@ def test_dry_run_prints_runs_and_cost_from_the_bench_file(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "192 cells (4 variants x 4 penalties x 4 difficulties x 3 seeds)" in text
     assert "runs: 192 (192 to run), 200,000 gradient steps each, 38,400,000 in all" in text
-    assert f"{rate:.2f} gradient steps/s" in text and "cpu-2core.json" in text
+    assert f"{rate:.2f} gradient steps/s" in text and sweep.BENCH_FILE.name in text
     # each network at its own measured rate where the bench file has one (48 cells per variant)
     measured = bench.get("train_steps_per_s_by_variant", {})
     by_variant = {v: measured.get(v, rate) for v in ("none", "global_local", "centering")}
