@@ -305,16 +305,14 @@ def parse_field(name: str, value):
                 return str(text).lower() in _TRUE
             raise ValueError
         if kind is int:
-            if isinstance(text, bool) or float(text) != int(float(text)):
-                raise ValueError
-            return int(float(text))
+            return _parse_int(text)
         if kind is float:
             if isinstance(text, bool):
                 raise ValueError
             return float(text)
         if kind is tuple:
             items = text.split(",") if isinstance(text, str) else list(text)
-            return tuple(parse_int(v) for v in items)
+            return tuple(_parse_int(v) for v in items)
         if not isinstance(text, str):
             raise ValueError
         return text
@@ -322,7 +320,7 @@ def parse_field(name: str, value):
         raise ValueError(f"--set {name}={value!r}: not a valid {kind.__name__}") from None
 
 
-def parse_int(v) -> int:
+def _parse_int(v) -> int:
     """An integral number (int, or text/float with no fractional part) as int, else ValueError."""
     if isinstance(v, bool) or float(v) != int(float(v)):
         raise ValueError(v)

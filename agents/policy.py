@@ -61,9 +61,8 @@ def acting_copy(net: torch.nn.Module, precision: str) -> torch.nn.Module:
     """The network that acts: `net` itself for fp32; for bf16 a copy with bf16 weights (eval mode).
 
     Under bf16 autocast an fp32 network rounds every weight to bf16 in every forward; a bf16 copy
-    gives bit-identical Q-values without those casts (a test), measured 1.2x faster per forward
-    when the weights change between forwards (training collection, refreshed by `sync_acting_copy`)
-    and up to 3x when they do not (evaluation)."""
+    gives bit-identical Q-values without those casts (a test). Training collection refreshes it
+    before every forward with `sync_acting_copy`; an evaluation policy's weights do not change."""
     if precision != "bf16":
         return net
     return copy.deepcopy(net).to(torch.bfloat16).eval()

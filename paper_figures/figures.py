@@ -227,13 +227,17 @@ def _figure_fig5(plt, experiment, rows, info, claims):
         if kind(e) not in seen:
             seen.add(kind(e))
             firsts.append(e)
-    generic = {"rtn": "RTN-Explorer (trained at each difficulty)", "frontier": "Frontier (baseline)",
-               "random": "Random (baseline)"}
+    base = {"rtn": "RTN-Explorer", "frontier": "Frontier", "random": "Random"}
     handles = []
     for e in firsts:
         hatch = "//" if e.policy == "random" else None
-        label = (f"{generic.get(e.policy, e.policy).split(' (')[0]} trained at [{e.training_difficulty[0]},"
-                 f"{e.training_difficulty[1]}] (ours)" if e.is_transfer else generic.get(e.policy, e.policy))
+        name = base.get(e.policy, e.policy)
+        if e.is_transfer:
+            label = f"{name} trained at [{e.training_difficulty[0]},{e.training_difficulty[1]}] (ours)"
+        elif e.policy == "rtn":
+            label = f"{name} (trained at each difficulty)"
+        else:
+            label = f"{name} (baseline)" if e.is_baseline else name
         handles.append(Patch(facecolor=colors[e.name], hatch=hatch, edgecolor="#777777" if hatch else colors[e.name],
                              label=label))
     untrained = [f"{e.label} ({info.get(e.name, {}).get('status', 'not evaluated yet')})" for e in experiment.entries
