@@ -77,9 +77,27 @@ def parse_overrides(items) -> dict:
     return out
 
 
+def _check_train_args(parser: argparse.ArgumentParser, args) -> None:
+    """Fail before any work on a flag whose value can never run, naming the flag."""
+    from agents.policy import resolve_device
+    from benchmark.policy import check_device
+
+    for flag, value, low in (("--steps", args.steps, 1), ("--threads", args.threads, 0),
+                             ("--record-every", args.record_every, 0), ("--seed", args.seed, 0)):
+        if value is not None and value < low:
+            parser.error(f"{flag}={value} must be >= {low}")
+    if args.device is not None:
+        try:
+            resolve_device(check_device(args.device))
+        except (ValueError, RuntimeError) as err:
+            parser.error(str(err) if str(err).startswith("--device") else f"--device={args.device!r}: {err}")
+
+
 def main_train(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    args = build_train_parser().parse_args(argv)
+    parser = build_train_parser()
+    args = parser.parse_args(argv)
+    _check_train_args(parser, args)
     progress = False if args.no_progress else None
     from agents.checkpoint import CheckpointError
     from agents.trainer import resume, train
@@ -129,7 +147,10 @@ def main_params(argv=None) -> int:
     from agents.network import RTN_EXPLORER_PARAMETERS, parameter_counts
     from agents.processing import branch_shapes
 
-    counts = parameter_counts(map_size=args.map_size)
+    try:
+        counts = parameter_counts(map_size=args.map_size)
+    except ValueError as err:
+        p.error(f"--map-size={args.map_size}: {err}")
     if args.json:
         import json
 

@@ -21,7 +21,7 @@ import pandas as pd
 from .env import (PENALTIES, WORLD_PRESETS, WorldConfig, episode_metrics, observe, reset, sample_episodes, step,
                   world_preset)
 from .env.config import check_difficulty
-from .policy import Policy
+from .policy import DEVICES, Policy, check_device
 from .stats import bootstrap_mean_ci, wilson_ci
 
 METRIC_COLUMNS = ("exploration_rate", "coverage_all", "returned", "launched", "crashed", "steps",
@@ -31,7 +31,6 @@ COLUMNS = ("policy", "variant", "penalty", "difficulty", "world", "uavs", "seed"
 """Columns of the per-episode table, in order."""
 GROUP_COLUMNS = ("policy", "variant", "world", "penalty", "difficulty", "uavs")
 """A summary row per distinct value of these columns (one table cell)."""
-DEVICES = ("auto", "cpu", "cuda")
 
 
 class _NullBar:
@@ -227,7 +226,10 @@ def main_evaluate(argv=None) -> int:
     _check_choice(parser, "--inner", args.inner, [n for n in POLICY_NAMES if n != "half_energy_return"])
     _check_choice(parser, "--penalty", args.penalty, PENALTIES)
     _check_choice(parser, "--world", args.world, tuple(WORLD_PRESETS))
-    _check_choice(parser, "--device", args.device, DEVICES)
+    try:
+        check_device(args.device)
+    except ValueError as err:
+        parser.error(str(err))
     config = world_preset(args.world, args.penalty)
     if args.episodes <= 0:
         parser.error(f"--episodes={args.episodes} must be > 0")

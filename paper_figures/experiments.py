@@ -470,6 +470,28 @@ def policy_facts(info: dict) -> dict:
     return json.loads(json.dumps(out, default=str))
 
 
+def check_run_args(*, episodes: int | None = None, seed: int | None = None, uavs=(), batch_size: int | None = None,
+                   device: str | None = None, threads: int | None = None) -> None:
+    """RegistryError naming the flag for a value that no evaluation can run with, so that a typo fails
+    before any entry is touched (and is never recorded as a wrong checkpoint)."""
+    from benchmark.env.config import WorldConfig
+    from benchmark.policy import check_device
+
+    max_uavs = WorldConfig().max_uavs
+    for flag, value, low in (("--episodes", episodes, 1), ("--seed", seed, 0), ("--batch-size", batch_size, 1),
+                             ("--threads", threads, 0)):
+        if value is not None and value < low:
+            raise RegistryError(f"{flag}={value} must be >= {low}")
+    bad = [n for n in uavs if not 1 <= n <= max_uavs]
+    if bad:
+        raise RegistryError(f"--uavs: {bad} not allowed; every UAV count must be in 1..{max_uavs}")
+    if device is not None:
+        try:
+            check_device(device)
+        except ValueError as err:
+            raise RegistryError(str(err)) from None
+
+
 def run_stage1(experiment: Experiment, results=DEFAULT_RESULTS, *, episodes: int | None = None,
                seed: int | None = None, uavs=None, record: bool = False, policies=None, entries=None,
                device: str = "auto", batch_size: int = 256, reuse: bool = True, progress: bool = False,
@@ -480,6 +502,7 @@ def run_stage1(experiment: Experiment, results=DEFAULT_RESULTS, *, episodes: int
     episodes = int(experiment.episodes if episodes is None else episodes)
     seed = int(experiment.seed if seed is None else seed)
     uavs = tuple(int(n) for n in (experiment.uavs if uavs is None else uavs))
+    check_run_args(episodes=episodes, seed=seed, uavs=uavs, batch_size=batch_size, device=device, threads=threads)
     chosen = [e for e in experiment.entries
               if (not policies or e.policy in policies) and (not entries or e.name in entries)]
     if entries:

@@ -16,9 +16,11 @@ episodes of the full evaluation: the unchanged policy gives exactly those episod
 rule's threshold, lowers that threshold to it (said in that row's `rule`). The check is then
 deterministic for a given checkpoint (up to floating-point differences across machines).
 
-`check` evaluates every (experiment, entry) that has thresholds and whose checkpoint exists (the
-frontier baseline always), each distinct evaluation once, and exits 1 with a table of the rows that
-fell short. `--policy random --judge-as frontier` runs `random` in place of every `frontier` row (the
+Cells whose rule gives 0 get no row: a rate cannot fall below 0, so such a row could not fail.
+
+`check` evaluates every (experiment, entry) that has thresholds (the frontier baseline always), each
+distinct evaluation once, and exits 1 with a table of the rows that fell short, or when a row could not
+be checked (its checkpoint is gone, or its entry is no longer in the registry). `--policy random --judge-as frontier` runs `random` in place of every `frontier` row (the
 test that a degraded policy fails).
 """
 from __future__ import annotations
@@ -85,7 +87,7 @@ def derive(results=DEFAULT_RESULTS, *, n_ci: int = DEFAULT_N_CI, seed: int | Non
     if int(n_ci) <= 0:
         raise ValueError(f"--episodes={n_ci} must be > 0")
     reg = load_registry(registry, results)
-    rows = []
+    rows, unguarded = [], []
     for exp in select_experiments(reg, experiments):
         path = results / exp.name / "summary.csv"
         if not path.is_file():
@@ -113,6 +115,9 @@ def derive(results=DEFAULT_RESULTS, *, n_ci: int = DEFAULT_N_CI, seed: int | Non
             if own is not None and own + TOLERANCE < threshold:
                 threshold = max(0.0, _floor2(own))
                 rule += f"; lowered to the check set's own value {own:.4f} (the rule gave more)"
+            if threshold <= 0.0:  # a rate can never fall below 0: such a row would guard nothing
+                unguarded.append(f"{exp.name}/{r.entry}/{int(r.uavs)}/{r.metric}")
+                continue
             rows.append({"experiment": exp.name, "policy": r.policy, "entry": r.entry, "uavs": int(r.uavs),
                          "metric": r.metric, "threshold": threshold,
                          "derived_from": f"results/{exp.name}/summary.csv (N={n})", "margin": margin, "rule": rule,
@@ -120,6 +125,9 @@ def derive(results=DEFAULT_RESULTS, *, n_ci: int = DEFAULT_N_CI, seed: int | Non
                          "checkpoint": r.checkpoint if isinstance(r.checkpoint, str) else "",
                          "checkpoint_sha256": r.checkpoint_sha256 if isinstance(r.checkpoint_sha256, str) else "",
                          "full_value": float(r.value), "full_ci_lo": float(r.ci_lo), "check_set_value": own})
+    if unguarded:
+        log(f"[thresholds] no threshold for {len(unguarded)} cell(s) whose rule gives 0 (a check that cannot "
+            f"fail): {', '.join(unguarded)}")
     out = Path(out) if out is not None else thresholds_path(results)
     atomic_write_text(out, _csv_text(rows, THRESHOLD_COLUMNS))
     return out, rows
@@ -259,6 +267,10 @@ def check(results=DEFAULT_RESULTS, *, thresholds=None, n_ci: int | None = None, 
         print(f"\nFAILED: {len(failed)} of {len(out_rows)} (experiment, policy, UAVs, metric) rows fell short of "
               f"their thresholds ({tpath}):", file=stream)
         print(_table(failed, CHECK_COLUMNS), file=stream)
+        return 1, out_rows
+    if skipped:  # a lost checkpoint or a stale thresholds file must not pass unnoticed
+        print(f"\nFAILED: {len(skipped)} (experiment, entry) pair(s) of {tpath} could not be checked (see "
+              "'skipped' above); restore the checkpoint or rerun `make thresholds`", file=stream)
         return 1, out_rows
     print(f"\nall {len(out_rows)} rows met their thresholds ({tpath}, n_ci={n_ci})", file=stream)
     return 0, out_rows

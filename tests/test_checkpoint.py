@@ -148,7 +148,8 @@ def test_resume_without_replay_refills_the_buffer(tmp_path):
 
 def test_bf16_export_acts_like_the_fp32_checkpoint_under_bf16_autocast(ckpt, tmp_path):
     """A bf16-trained agent (autocast) rounds its fp32 weights to bf16 in every forward, so its bf16
-    export gives the same Q-values and actions (why the large centering network ships as bf16)."""
+    export gives the same Q-values as the fp32 weights under autocast (why the large centering network
+    ships as bf16)."""
     import numpy as np
 
     from benchmark.env import VectorEnv, observe
@@ -160,14 +161,19 @@ def test_bf16_export_acts_like_the_fp32_checkpoint_under_bf16_autocast(ckpt, tmp
     for _ in range(5):
         state, _, _ = env.step(rng.integers(0, 6, size=(8, trainer.world.max_uavs)))
     obs = observe(state, trainer.world)
-    q, actions = {}, {}
-    for dtype in ("fp32", "bf16"):
-        pol = RTNPolicy.from_checkpoint(export_policy(path, tmp_path / f"p_{dtype}.pt", dtype), device="cpu",
-                                        precision="bf16")
-        q[dtype] = pol.q_values(obs)[2]
-        actions[dtype] = pol.act(state, obs)
-    assert len(q["fp32"]) > 0 and torch.equal(q["fp32"], q["bf16"])
-    assert np.array_equal(actions["fp32"], actions["bf16"])
+    from agents.policy import batched_q, pack_active
+
+    pol = RTNPolicy.from_checkpoint(export_policy(path, tmp_path / "p_bf16.pt", "bf16"), device="cpu",
+                                    precision="bf16")
+    # the reference: the checkpoint's fp32 weights under bf16 autocast, as a bf16-trained agent acts
+    online = trainer.online
+    assert all(p.dtype == torch.float32 for p in online.parameters())
+    envs, uavs, packed, energy = pack_active(obs, pol.variant, pol.g, pol.l, pol.energy_scale)
+    ref = batched_q(online, packed, energy, pol.variant, g=pol.g, energy_scale=pol.energy_scale,
+                    device=torch.device("cpu"), precision="bf16", max_rows=obs.active.size, pad=pol.pad)
+    envs_p, uavs_p, q = pol.q_values(obs)
+    assert len(q) > 0 and np.array_equal(envs_p, envs) and np.array_equal(uavs_p, uavs)
+    assert torch.equal(q, ref)
 
 
 def test_publish_writes_the_export_and_the_run_record(tmp_path):

@@ -12,6 +12,7 @@ import pytest
 
 from benchmark.env import (CHANNELS, PAD_VALUES, RewardConfig, Scenario, WorldConfig, episode_metrics,
                            explorable_mask, generate_map, observe, reset, sample_episodes, step, world_preset)
+from benchmark.env.metrics import crash_positions
 from conftest import acts, assert_states_equal, block, mask, pos, run, scenario, start, world
 
 H, PX, PY, MX, MY, LAND = range(6)
@@ -270,6 +271,7 @@ def test_landing_centre_is_mean_of_cells_for_irregular_zone():
         st, results = run(st, cfg, [PX], [PX], [PY], [PY])       # crash at (2, 2)
         assert pos(st) == [(2, 2)] and results[-1].crashed[0, 0]
         assert results[-1].terms["landing_failure"][0, 0] == pytest.approx(expected)
+        assert crash_positions(st) == [[(2, 2)]]  # SPEC §6: crash positions per episode
 
 
 def test_landing_with_last_unit_of_energy_is_a_return():

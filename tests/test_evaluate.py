@@ -169,6 +169,7 @@ def test_cli_unknown_policy_lists_the_valid_names(capsys):
     (["--penalty", "cubic"], "shortest_path"),
     (["--world", "moon"], "tight"),
     (["--batch-size", "0"], "--batch-size"),
+    (["--device", "tpu"], "cuda:N"),
 ])
 def test_cli_rejects_bad_input_before_any_work(capsys, argv, needle):
     code, err = run_cli(capsys, "--policy", "random", *argv)
@@ -229,8 +230,7 @@ def test_bench_section_quick():
 
 
 def test_cli_record_with_the_real_recorder(capsys, tmp_path):
-    pytest.importorskip("mcap")
-    recording = pytest.importorskip("benchmark.recording")
+    import benchmark.recording as recording  # mcap is a dependency: an import error must fail, not skip
     out = tmp_path / "r.csv"
     assert main_evaluate(["--policy", "frontier", "--uavs", "3", "--episodes", "3", "--batch-size", "2",
                           "--world", "tight", "--out", str(out), "--record", str(tmp_path / "rec"),
@@ -250,8 +250,9 @@ def test_cli_rtn_with_a_missing_checkpoint_is_a_clear_error(capsys, tmp_path):
 
 def test_rtn_and_half_energy_with_a_checkpoint(tmp_path):
     """Through the registry: an (untrained) policy export of the RTN network, on short episodes."""
-    torch = pytest.importorskip("torch")
-    ckpt_mod = pytest.importorskip("agents.checkpoint")
+    import torch
+
+    import agents.checkpoint as ckpt_mod
     from agents.network import QNetwork
     from benchmark.registry import make_policy
     torch.manual_seed(0)

@@ -241,6 +241,22 @@ def test_thresholds_derive_rule(tmp_path):
     assert wilson_lower(0.5, 100) == pytest.approx(wilson_ci(50, 100)[1])
 
 
+def test_thresholds_are_never_zero(tmp_path, capsys):
+    """A cell whose rule gives 0 (an agent that never returns) gets no row: it could not fail."""
+    results = tmp_path / "results"
+    table2_inputs(results)
+    sha = fake_checkpoint(results, "results/checkpoints/table2/no_action_mask/agent.pt")
+    write_episodes(results, "table2", "no_action_mask",
+                   synthetic("rtn", explore=0.95, ret=0.0, variant="global_local+centering", sha=sha, rng_seed=4))
+    assert main(["report", "table2", "--results", str(results), "--no-figures"]) == 0
+    assert main(["thresholds", "derive", "--results", str(results), "--episodes", "5"]) == 0
+    th = pd.read_csv(results / "thresholds.csv", dtype={"difficulty": str})
+    mask = th[th.entry == "no_action_mask"]
+    assert set(mask.metric) == {"exploration_rate"} and len(mask) == len(UAVS)
+    assert (th.threshold > 0).all()
+    assert "no threshold for 5 cell(s) whose rule gives 0" in capsys.readouterr().err
+
+
 def test_stage1_smoke_and_thresholds_check(tmp_path, capsys):
     results = tmp_path / "results"
     args = ["--results", str(results)]
@@ -274,6 +290,32 @@ def test_stage1_smoke_and_thresholds_check(tmp_path, capsys):
     assert "FAILED:" in out and "FAIL" in out.split("FAILED:")[1] and "exploration_rate" in out.split("FAILED:")[1]
     # margins depend on n_ci: another --episodes is refused
     assert main(["thresholds", "check", "--episodes", "3", *args]) == 2
+    # a row whose checkpoint is gone cannot be checked, and that fails the check too
+    th = pd.read_csv(results / "thresholds.csv", dtype=str, keep_default_na=False)
+    lost = th.iloc[[0]].copy()
+    lost["policy"], lost["entry"], lost["checkpoint"] = "rtn", "global_local+centering", RTN
+    pd.concat([th, lost]).to_csv(results / "thresholds.csv", index=False)
+    capsys.readouterr()
+    assert main(["thresholds", "check", *args]) == 1
+    out = capsys.readouterr().out
+    assert "skipped table2/global_local+centering: no checkpoint" in out and "could not be checked" in out
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["--uavs", "9"], "--uavs: [9] not allowed"), (["--seed", "-1"], "--seed=-1 must be >= 0"),
+    (["--batch-size", "0"], "--batch-size=0 must be >= 1"), (["--device", "tpu"], "allowed values: auto"),
+    (["--threads", "-3"], "--threads=-3 must be >= 0"), (["--episodes", "0"], "--episodes=0 must be >= 1"),
+])
+def test_evaluate_typo_fails_before_any_entry_and_records_nothing(tmp_path, capsys, argv, needle):
+    results = tmp_path / "results"
+    assert main(["evaluate", "table2", "--policies", "random", *argv, "--results", str(results)]) == 2
+    assert needle in capsys.readouterr().err
+    assert not (results / "table2" / "missing.json").exists()  # never listed as a wrong checkpoint
+
+
+def test_thresholds_check_names_a_bad_device(tmp_path, capsys):
+    assert main(["thresholds", "check", "--device", "tpu", "--results", str(tmp_path)]) == 2
+    assert "--device='tpu'" in capsys.readouterr().err
 
 
 @pytest.mark.skipif(shutil.which("make") is None, reason="needs GNU make")

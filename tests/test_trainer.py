@@ -111,6 +111,29 @@ def test_cli_lists_valid_names_for_unknown_ones(capsys):
         assert good in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("argv,needle", [
+    (["--preset", "smoke", "--device", "tpu"], "--device='tpu' is not valid; allowed values: auto, cpu, cuda, cuda:N"),
+    (["--preset", "smoke", "--steps", "0"], "--steps=0 must be >= 1"),
+    (["--resume", "no/such/run", "--threads", "-1"], "--threads=-1 must be >= 0"),
+    (["--resume", "no/such/run", "--device", "gpu"], "--device='gpu' is not valid"),
+    (["--preset", "smoke", "--record-every", "-2"], "--record-every=-2 must be >= 0"),
+])
+def test_cli_bad_values_name_the_flag_before_any_work(capsys, argv, needle):
+    from agents.cli import main_train
+
+    with pytest.raises(SystemExit) as exc:
+        main_train(argv)
+    assert exc.value.code == 2 and needle in capsys.readouterr().err
+
+
+def test_params_cli_rejects_a_map_too_small(capsys):
+    from agents.cli import main_params
+
+    with pytest.raises(SystemExit) as exc:
+        main_params(["--map-size", "10"])
+    assert exc.value.code == 2 and "--map-size=10" in capsys.readouterr().err
+
+
 def test_set_overrides_are_typed_by_the_field_and_checked():
     from agents.cli import parse_overrides
 
