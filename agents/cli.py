@@ -80,17 +80,20 @@ def parse_overrides(items) -> dict:
 def _check_train_args(parser: argparse.ArgumentParser, args) -> None:
     """Fail before any work on a flag whose value can never run, naming the flag."""
     from agents.policy import resolve_device
-    from benchmark.policy import check_device
+    from benchmark.flags import check_at_least, check_device
 
-    for flag, value, low in (("--steps", args.steps, 1), ("--threads", args.threads, 0),
-                             ("--record-every", args.record_every, 0), ("--seed", args.seed, 0)):
-        if value is not None and value < low:
-            parser.error(f"{flag}={value} must be >= {low}")
+    try:
+        check_at_least(("--steps", args.steps, 1), ("--threads", args.threads, 0),
+                       ("--record-every", args.record_every, 0), ("--seed", args.seed, 0))
+        if args.device is not None:
+            check_device(args.device)
+    except ValueError as err:
+        parser.error(str(err))
     if args.device is not None:
         try:
-            resolve_device(check_device(args.device))
+            resolve_device(args.device)  # e.g. cuda on a machine without CUDA
         except (ValueError, RuntimeError) as err:
-            parser.error(str(err) if str(err).startswith("--device") else f"--device={args.device!r}: {err}")
+            parser.error(f"--device={args.device!r}: {err}")
 
 
 def main_train(argv=None) -> int:

@@ -21,7 +21,8 @@ import pandas as pd
 from .env import (PENALTIES, WORLD_PRESETS, WorldConfig, episode_metrics, observe, reset, sample_episodes, step,
                   world_preset)
 from .env.config import check_difficulty
-from .policy import DEVICES, Policy, check_device
+from .flags import DEVICES, check_at_least, check_device, check_uavs
+from .policy import Policy
 from .stats import bootstrap_mean_ci, wilson_ci
 
 METRIC_COLUMNS = ("exploration_rate", "coverage_all", "returned", "launched", "crashed", "steps",
@@ -226,20 +227,13 @@ def main_evaluate(argv=None) -> int:
     _check_choice(parser, "--inner", args.inner, [n for n in POLICY_NAMES if n != "half_energy_return"])
     _check_choice(parser, "--penalty", args.penalty, PENALTIES)
     _check_choice(parser, "--world", args.world, tuple(WORLD_PRESETS))
+    config = world_preset(args.world, args.penalty)
     try:
         check_device(args.device)
+        check_at_least(("--episodes", args.episodes, 1), ("--batch-size", args.batch_size, 1), ("--seed", args.seed, 0))
+        check_uavs(args.uavs, config.max_uavs)
     except ValueError as err:
         parser.error(str(err))
-    config = world_preset(args.world, args.penalty)
-    if args.episodes <= 0:
-        parser.error(f"--episodes={args.episodes} must be > 0")
-    if args.batch_size <= 0:
-        parser.error(f"--batch-size={args.batch_size} must be > 0")
-    if args.seed < 0:
-        parser.error(f"--seed={args.seed} must be >= 0")
-    bad = [n for n in args.uavs if not 1 <= n <= config.max_uavs]
-    if bad:
-        parser.error(f"--uavs: {bad} not allowed; every UAV count must be in 1..{config.max_uavs}")
     try:
         difficulty = check_difficulty(args.difficulty)
     except ValueError as err:

@@ -11,24 +11,11 @@ are held to that, and a researcher plugging in a method should be too.
 """
 from __future__ import annotations
 
-import re
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
 from .env import EnvState, Observation
-
-
-DEVICES = ("auto", "cpu", "cuda", "cuda:N")
-"""Device names a learned policy (and the trainer) accepts: auto = CUDA when available, else CPU."""
-
-
-def check_device(name: str, flag: str = "--device") -> str:
-    """`name` if it is one of DEVICES (cuda:N with N a non-negative integer), else ValueError naming
-    `flag` and the allowed values. Whether CUDA is present is checked when the device is used."""
-    if name in ("auto", "cpu", "cuda") or re.fullmatch(r"cuda:\d+", str(name)):
-        return name
-    raise ValueError(f"{flag}={name!r} is not valid; allowed values: {', '.join(DEVICES)}")
 
 
 @runtime_checkable

@@ -16,8 +16,7 @@ import json
 import sys
 from pathlib import Path
 
-from .experiments import (DEFAULT_RESULTS, DEFAULT_THREADS, RegistryError, check_run_args, load_registry, run_stage1,
-                          select_experiments)
+from .experiments import DEFAULT_RESULTS, DEFAULT_THREADS, RegistryError, load_registry, run_stage1, select_experiments
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -106,7 +105,6 @@ def main(argv=None) -> int:
                                       experiments=args.experiments, registry=args.registry, out=args.out)
                 print(f"wrote {out} ({len(rows)} thresholds)")
                 return 0
-            check_run_args(episodes=args.episodes, seed=args.seed, device=args.device, threads=args.threads)
             code, _ = th.check(args.results, thresholds=args.thresholds, n_ci=args.episodes, seed=args.seed,
                                policies=args.policies, judge_as=args.judge_as, policy=args.policy,
                                registry=args.registry, device=args.device, out=args.out, progress=args.progress,
@@ -119,8 +117,6 @@ def main(argv=None) -> int:
         if args.command == "evaluate":
             if args.entries and len(experiments) != 1:
                 raise RegistryError("--entries needs exactly one experiment")
-            check_run_args(episodes=args.episodes, seed=args.seed, uavs=args.uavs or (), batch_size=args.batch_size,
-                           device=args.device, threads=args.threads)
             failed = 0
             for exp in experiments:
                 rep = run_stage1(exp, args.results, episodes=args.episodes, seed=args.seed, uavs=args.uavs,

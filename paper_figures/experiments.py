@@ -475,21 +475,16 @@ def check_run_args(*, episodes: int | None = None, seed: int | None = None, uavs
     """RegistryError naming the flag for a value that no evaluation can run with, so that a typo fails
     before any entry is touched (and is never recorded as a wrong checkpoint)."""
     from benchmark.env.config import WorldConfig
-    from benchmark.policy import check_device
+    from benchmark.flags import check_at_least, check_device, check_uavs
 
-    max_uavs = WorldConfig().max_uavs
-    for flag, value, low in (("--episodes", episodes, 1), ("--seed", seed, 0), ("--batch-size", batch_size, 1),
-                             ("--threads", threads, 0)):
-        if value is not None and value < low:
-            raise RegistryError(f"{flag}={value} must be >= {low}")
-    bad = [n for n in uavs if not 1 <= n <= max_uavs]
-    if bad:
-        raise RegistryError(f"--uavs: {bad} not allowed; every UAV count must be in 1..{max_uavs}")
-    if device is not None:
-        try:
+    try:
+        check_at_least(("--episodes", episodes, 1), ("--seed", seed, 0), ("--batch-size", batch_size, 1),
+                       ("--threads", threads, 0))
+        check_uavs(uavs, WorldConfig().max_uavs)
+        if device is not None:
             check_device(device)
-        except ValueError as err:
-            raise RegistryError(str(err)) from None
+    except ValueError as err:
+        raise RegistryError(str(err)) from None
 
 
 def run_stage1(experiment: Experiment, results=DEFAULT_RESULTS, *, episodes: int | None = None,

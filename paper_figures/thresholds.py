@@ -20,8 +20,9 @@ Cells whose rule gives 0 get no row: a rate cannot fall below 0, so such a row c
 
 `check` evaluates every (experiment, entry) that has thresholds (the frontier baseline always), each
 distinct evaluation once, and exits 1 with a table of the rows that fell short, or when a row could not
-be checked (its checkpoint is gone, or its entry is no longer in the registry). `--policy random --judge-as frontier` runs `random` in place of every `frontier` row (the
-test that a degraded policy fails).
+be checked (its checkpoint is gone, or its entry is no longer in the registry). `--policy random
+--judge-as frontier` runs `random` in place of every `frontier` row (the test that a degraded policy
+fails).
 """
 from __future__ import annotations
 
@@ -33,8 +34,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from .experiments import (DEFAULT_RESULTS, DEFAULT_THREADS, Entry, atomic_write_text, episodes_csv, evaluate_entry, file_sha256,
-                          load_registry, log, select_experiments)
+from .experiments import (DEFAULT_RESULTS, DEFAULT_THREADS, Entry, atomic_write_text, check_run_args, episodes_csv,
+                          evaluate_entry, file_sha256, load_registry, log, select_experiments)
 from .tables import OK, read_summary
 
 Z = 1.959963984540054  # two-sided 95 % normal quantile
@@ -165,6 +166,7 @@ def check(results=DEFAULT_RESULTS, *, thresholds=None, n_ci: int | None = None, 
           out=None, progress: bool = False, stream=None, threads: int | None = DEFAULT_THREADS) -> tuple[int, list[dict]]:
     """(exit code, check rows). Exit 0 when every checked row meets its threshold, 1 when some fell
     short, 2 when nothing could be checked (no thresholds file, no rows selected, n_ci mismatch)."""
+    check_run_args(episodes=n_ci, seed=seed, device=device, threads=threads)
     stream = stream or sys.stdout
     results = Path(results)
     tpath = Path(thresholds) if thresholds is not None else thresholds_path(results)
