@@ -94,8 +94,9 @@ def _check_uavs(uavs, max_uavs: int) -> tuple[int, ...]:
         counts = tuple(int(n) for n in uavs)
     except (TypeError, ValueError):
         raise ValueError(f"uavs={uavs!r} must be a sequence of UAV counts in 1..{max_uavs}") from None
-    if not counts or any(not 1 <= n <= max_uavs for n in counts):
-        raise ValueError(f"uavs={uavs!r}: every UAV count must be in 1..{max_uavs}")
+    if not counts:
+        raise ValueError(f"uavs={uavs!r}: give at least one UAV count in 1..{max_uavs}")
+    check_uavs(counts, max_uavs, flag="uavs")
     return counts
 
 
