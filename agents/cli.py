@@ -51,6 +51,10 @@ def build_train_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default=None, help="auto (CUDA when available), cpu, cuda, cuda:N (default auto)")
     p.add_argument("--out", default=None, help="run folder (default runs/<timestamp>_<variant>_<penalty>)")
     p.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue the run in RUN_DIR")
+    p.add_argument("--continue-from", default=None, metavar="PUBLISHED_DIR", dest="continue_from",
+                   help="continue a published run (agent.pt + run record, e.g. results/checkpoints/table2/none) "
+                        "into --out when its training checkpoint is gone; inexact: optimizer, target network, "
+                        "replay buffer and RNG states restart (see agents.trainer.continue_from_policy)")
     p.add_argument("--steps", type=int, default=None, help="total gradient steps (overrides the preset)")
     p.add_argument("--threads", type=int, default=None,
                    help="torch CPU threads (overrides the preset; 1 is more robust on a busy shared machine)")
@@ -103,8 +107,27 @@ def main_train(argv=None) -> int:
     _check_train_args(parser, args)
     progress = False if args.no_progress else None
     from agents.checkpoint import CheckpointError
-    from agents.trainer import resume, train
+    from agents.trainer import continue_from_policy, resume, train
 
+    if args.continue_from is not None:
+        fixed = {k: getattr(args, k) for k in ("preset", "variant", "penalty", "difficulty", "world", "seed",
+                                               "record_every", "resume")}
+        given = [f"--{k.replace('_', '-')}" for k, v in fixed.items() if v is not None] + (["--set"] if args.overrides else [])
+        if given:
+            print(f"error: --continue-from continues the run with its recorded config; {', '.join(given)} cannot "
+                  "be given (only --out, --steps, --device, --threads, --no-progress)", file=sys.stderr)
+            return 2
+        if args.out is None:
+            print("error: --continue-from needs --out (the new run folder)", file=sys.stderr)
+            return 2
+        try:
+            out = continue_from_policy(args.continue_from, args.out, total_gradient_steps=args.steps,
+                                       progress=progress, device=args.device, threads=args.threads, argv=argv)
+        except (CheckpointError, FileExistsError, ValueError) as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
+        print(f"run folder: {out}")
+        return 0
     if args.resume is not None:
         fixed = {k: getattr(args, k) for k in ("preset", "variant", "penalty", "difficulty", "world", "seed", "out",
                                                "record_every")}

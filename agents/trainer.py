@@ -41,6 +41,7 @@ import json
 import os
 import platform
 import shlex
+import shutil
 import subprocess
 import sys
 import time
@@ -248,7 +249,7 @@ class Trainer:
         # from the world (num_uavs=None); the training stream is seed + env_seed_offset.
         self.world = world_preset(cfg.world, cfg.penalty)
         self.env = VectorEnv(cfg.num_envs, self.world, seed=cfg.seed + cfg.env_seed_offset,
-                             difficulty=cfg.difficulty, num_uavs=None)
+                             difficulty=cfg.difficulty, num_uavs=None, first_episode=cfg.env_first_episode)
         self.env.reset()
         self.num_uavs = self.world.max_uavs
         self.energy_scale = world_energy_scale(self.world)  # observations' energies are k / energy_scale
@@ -713,3 +714,92 @@ def resume(run_dir: str | Path, total_gradient_steps: int | None = None, progres
         f.write(f"# resumed at gradient step {step} from {path.name}:\n{_command_line(argv)}\n")
     trainer.run()
     return run_dir
+
+
+def continue_from_policy(published_dir: str | Path, run_dir: str | Path, total_gradient_steps: int | None = None,
+                         progress: bool | None = None, device: str | None = None, threads: int | None = None,
+                         argv=None) -> Path:
+    """Continue a published run (`publish_run`'s folder: agent.pt + its run record) into a new run folder,
+    when its training checkpoint and replay buffer are gone. Inexact by construction:
+
+    restored: the online weights (from the export's dtype, e.g. bf16, to fp32), the counters
+    (gradient steps, env steps, transitions, episodes), the wall-clock, metrics.csv / eval.csv up to
+    the export's gradient step, the config. Not restored: the Adam moments (restart at zero), the
+    target network (set equal to the online one), the replay buffer (refilled by the behaviour policy
+    to the prefill level, no gradient steps meanwhile), the RNG states and the episodes under way
+    (the environments start fresh episodes from an episode range no run reaches: first_episode = 2**40,
+    so no map of the earlier training is replayed). config.json's "resumes" records all of this.
+    The new folder is an ordinary run folder: `--resume` and `publish` work on it.
+    """
+    from agents.checkpoint import POLICY_FORMAT, file_sha256
+
+    src, run_dir = Path(published_dir), Path(run_dir)
+    agent = src / "agent.pt"
+    if not agent.is_file():
+        raise CheckpointError(f"continue_from={str(src)!r} has no agent.pt (a folder written by publish_run)")
+    if checkpoint_paths(run_dir) or (run_dir / "metrics.csv").exists():
+        raise FileExistsError(f"run folder {run_dir} already holds a run; use --resume {run_dir} or another --out")
+    body = load_checkpoint(agent, POLICY_FORMAT)
+    cfg = config_from_dict(body["config"])
+    changes = {}
+    if total_gradient_steps is not None:
+        changes["total_gradient_steps"] = int(total_gradient_steps)
+    if device is not None:
+        changes["device"] = device
+    if threads is not None:
+        changes["threads"] = int(threads)
+    changes["env_first_episode"] = max(2 ** 40, cfg.env_first_episode + 2 ** 40)
+    cfg = replace(cfg, **changes)
+    c = body["counters"]
+    step = int(c["grad_steps"])
+    if step >= cfg.total_gradient_steps:
+        raise ValueError(f"the export is at gradient step {step}, already at total_gradient_steps="
+                         f"{cfg.total_gradient_steps}; pass a larger --steps")
+
+    trainer = Trainer(cfg, run_dir, progress)
+    check_same_network(network_info(trainer.online), body["network"], agent)
+    weights = {k: v.to(torch.float32) for k, v in body["online"].items()}
+    trainer.online.load_state_dict(weights)
+    trainer.target.load_state_dict(trainer.online.state_dict())
+    trainer.grad_steps, trainer.env_steps = step, int(c["env_steps"])
+    trainer.transitions, trainer.episodes = int(c["transitions"]), int(c["episodes"])
+    trainer.last_log = trainer.last_ckpt = trainer.last_eval = step
+    # fresh, distinct random streams (the recorded ones are not in an export); the environments
+    # already start at cfg.env_first_episode
+    trainer.policy_rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 1, step]))
+    trainer.buffer.rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 2, step]))
+    torch.manual_seed(cfg.seed + step)
+
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "checkpoints").mkdir(exist_ok=True)
+    for name in ("metrics.csv", "eval.csv"):
+        if (src / name).is_file():
+            shutil.copyfile(src / name, run_dir / name)
+            _truncate_csv(run_dir / name, step)
+    wall = [r for r in _read_rows(run_dir / "metrics.csv") if int(r["grad_step"]) <= step]
+    trainer.elapsed = float(wall[-1]["wall_s"]) if wall else 0.0
+    if (src / "git.json").is_file():
+        shutil.copyfile(src / "git.json", run_dir / "git.json")  # the commit the run started from
+    prev = []
+    if (src / "run.json").is_file():
+        prev = json.loads((src / "run.json").read_text()).get("resumes", [])
+    prev.append({"from_policy_export": str(agent), "export_sha256": file_sha256(agent), "grad_step": step,
+                 "weights_dtype": body.get("weights_dtype"), "source_checkpoint": body.get("source_checkpoint"),
+                 "at": _dt.datetime.now().isoformat(timespec="seconds"), "changes": changes, "git": git_info(),
+                 "replay_restored": False, "optimizer_restored": False, "target_restored": False,
+                 "rng_restored": False, "environments": f"fresh episodes from env_first_episode {cfg.env_first_episode}"})
+    RunFolder(run_dir).write_config(cfg, trainer, prev)
+    with open(run_dir / "command.txt", "w") as f:
+        if (src / "command.txt").is_file():
+            f.write((src / "command.txt").read_text())
+        f.write(f"# continued at gradient step {step} from the policy export {agent} (optimizer, target, "
+                f"replay and RNG states not restored):\n{_command_line(argv)}\n")
+    trainer.run()
+    return run_dir
+
+
+def _read_rows(path: Path) -> list[dict]:
+    if not path.is_file():
+        return []
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
