@@ -103,8 +103,8 @@ class TrainConfig:
     stream seeds an evaluation uses; the in-training evaluation uses seed + eval_seed_offset [choice]."""
     env_first_episode: int = 0
     """First episode index of the training stream (env e plays first_episode + e + k * num_envs). 0 for a
-    run from scratch; a run continued from a policy export (`continue_from_policy`) starts at 2**40,
-    an episode range no run reaches, so it replays none of the earlier run's maps."""
+    run from scratch; a run continued from a policy export (`continue_from_policy`) starts
+    `CONTINUE_EPISODE_OFFSET` (4,000,000) beyond its source, an episode range no run reaches, so it replays none of the earlier run's maps."""
     eval_seed_offset: int = 2_000_000
     """Seed stream of the greedy evaluation run during training = seed + eval_seed_offset [choice]."""
     device: str = "auto"

@@ -716,6 +716,13 @@ def resume(run_dir: str | Path, total_gradient_steps: int | None = None, progres
     return run_dir
 
 
+CONTINUE_EPISODE_OFFSET = 4_000_000
+"""How far a continued run's training episode range starts beyond its source's (`env_first_episode`):
+4 million episodes is about 1.7 billion environment steps, beyond any run's reach, and keeps the
+episode ids inside what the MCAP recorder can encode (benchmark.recording.MAX_EPISODE_ID). The two
+runs continued in session 7 were started by the first version of this function, with 2**40."""
+
+
 def continue_from_policy(published_dir: str | Path, run_dir: str | Path, total_gradient_steps: int | None = None,
                          progress: bool | None = None, device: str | None = None, threads: int | None = None,
                          argv=None) -> Path:
@@ -727,8 +734,8 @@ def continue_from_policy(published_dir: str | Path, run_dir: str | Path, total_g
     the export's gradient step, the config. Not restored: the Adam moments (restart at zero), the
     target network (set equal to the online one), the replay buffer (refilled by the behaviour policy
     to the prefill level, no gradient steps meanwhile), the RNG states and the episodes under way
-    (the environments start fresh episodes from an episode range no run reaches: first_episode = 2**40,
-    so no map of the earlier training is replayed). config.json's "resumes" records all of this.
+    (the environments start fresh episodes from an episode range no run reaches: env_first_episode +=
+    CONTINUE_EPISODE_OFFSET, so no map of the earlier training is replayed). config.json's "resumes" records all of this.
     The new folder is an ordinary run folder: `--resume` and `publish` work on it.
     """
     from agents.checkpoint import POLICY_FORMAT, file_sha256
@@ -748,7 +755,7 @@ def continue_from_policy(published_dir: str | Path, run_dir: str | Path, total_g
         changes["device"] = device
     if threads is not None:
         changes["threads"] = int(threads)
-    changes["env_first_episode"] = max(2 ** 40, cfg.env_first_episode + 2 ** 40)
+    changes["env_first_episode"] = cfg.env_first_episode + CONTINUE_EPISODE_OFFSET
     cfg = replace(cfg, **changes)
     c = body["counters"]
     step = int(c["grad_steps"])

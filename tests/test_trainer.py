@@ -314,6 +314,49 @@ def test_resume_without_the_replay_file_refills_and_warns(runs, tmp_path):
     assert json.loads((copy / "config.json").read_text())["resumes"][-1]["replay_restored"] is False
 
 
+def test_continue_from_a_published_run_continues_its_counters_and_record(runs, tmp_path):
+    """`--continue-from PUBLISHED_DIR`: a published run (bf16 export + run record, no training checkpoint)
+    continues into a new folder from its gradient step, keeps its metrics rows up to that step, records
+    what was not restored, plays episodes from a range the earlier run never reached, and the new
+    folder resumes like any run folder."""
+    from agents.checkpoint import publish_run
+    from agents.config import config_from_dict
+    from agents.trainer import CONTINUE_EPISODE_OFFSET, Trainer
+
+    ref, _, _ = runs
+    pub = tmp_path / "pub"
+    publish_run(ref, pub, dtype="bf16")
+    total = PRESETS["smoke"].total_gradient_steps
+    new = tmp_path / "continued"
+    out = subprocess.run(_cmd("--continue-from", str(pub), "--out", str(new), "--steps", str(total + 100),
+                              "--no-progress"), cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert (new / "checkpoints" / f"ckpt_{total + 100:09d}.pt").is_file()
+    old_rows, new_rows = _rows(pub / "metrics.csv"), _rows(new / "metrics.csv")
+    assert new_rows[:len(old_rows)] == old_rows                       # the earlier record, unchanged
+    later = new_rows[len(old_rows):]
+    assert later and all(int(r["grad_step"]) > total for r in later)
+    assert int(later[0]["transitions"]) > int(old_rows[-1]["transitions"])   # the counters continue
+    assert float(later[0]["wall_s"]) > float(old_rows[-1]["wall_s"])         # and the wall-clock
+    cfg = json.loads((new / "config.json").read_text())
+    last = cfg["resumes"][-1]
+    assert last["grad_step"] == total and last["weights_dtype"] == "bf16"
+    assert not (last["replay_restored"] or last["optimizer_restored"] or last["target_restored"])
+    assert cfg["train"]["env_first_episode"] == CONTINUE_EPISODE_OFFSET
+    assert "--continue-from" in (new / "command.txt").read_text()
+    # a later --resume of the continued folder rebuilds its environments in the same episode range
+    trainer = Trainer(config_from_dict(cfg["train"]), None, progress=False)
+    assert trainer.env.first_episode == CONTINUE_EPISODE_OFFSET
+    # bad input: an existing run folder, a folder without agent.pt, a budget already reached, a fixed flag
+    for args, needle in [((str(pub), "--out", str(new)), "already holds a run"),
+                         ((str(tmp_path), "--out", str(tmp_path / "x")), "has no agent.pt"),
+                         ((str(pub), "--out", str(tmp_path / "y")), "pass a larger --steps"),
+                         ((str(pub), "--out", str(tmp_path / "z"), "--variant", "none"), "--variant cannot be given")]:
+        res = subprocess.run(_cmd("--continue-from", *args, "--no-progress"), cwd=ROOT, env=_env(),
+                             capture_output=True, text=True, timeout=300)
+        assert res.returncode == 2 and needle in res.stderr, (args, res.stderr)
+
+
 def test_bench_train_section_quick():
     """`python -m benchmark bench --only train --quick`: every figure is there and positive."""
     import types
