@@ -53,7 +53,9 @@ PF_FIG4_AGENTS := constant euclidean manhattan
 PF_FIG5_AGENTS := d1_2 d2_1 d2_2
 PF_RTN := $(RESULTS)/checkpoints/table2/global_local+centering/agent.pt
 
-$(foreach v,$(filter-out centering,$(PF_TABLE2_AGENTS)),$(eval $(call pf_agent,table2,$(v),$(v),shortest_path,1 1,fp32)))
+$(foreach v,$(filter-out centering none,$(PF_TABLE2_AGENTS)),$(eval $(call pf_agent,table2,$(v),$(v),shortest_path,1 1,fp32)))
+# The unprocessed network's 2.5 M weights are published in bf16 too (5 MB; it acts in bf16 autocast either way).
+$(eval $(call pf_agent,table2,none,none,shortest_path,1 1,bf16))
 # Centering alone costs ~8.5x more per step (bench): its budget is matched by wall-clock (results/experiments.json
 # "note"); its 12.5 M weights are published in bf16 (25 MB; the network acts in bf16 autocast either way).
 $(eval $(call pf_agent,table2,centering,centering,shortest_path,1 1,bf16,--set total_gradient_steps=20000 --set checkpoint_interval=2000))

@@ -334,7 +334,7 @@ def test_makefile_trains_every_registry_agent(tmp_path):
         dry = subprocess.run(["make", "-n", "-f", str(top), "-C", str(tmp_path), target, "RESULTS=results"],
                              capture_output=True, text=True, check=True).stdout
         for e in by_target[target]:
-            dtype = "bf16" if e.name == "centering" else "fp32"  # the 12.5 M-parameter network in bf16
+            dtype = "bf16" if e.name in ("centering", "none") else "fp32"  # the two largest networks in bf16
             folder = e.checkpoint.rsplit("/", 1)[0]  # results/checkpoints/<experiment>/<entry>
             run = "runs/" + folder[len("results/checkpoints/"):]
             assert f"agents.checkpoint publish {run} {folder} --dtype {dtype}" in dry, (target, e.name)
