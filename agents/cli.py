@@ -4,7 +4,9 @@ train: ``--preset paper|cpu|smoke`` picks the recipe (agents/config.py); ``--var
 ``--difficulty D_M D_T`` and ``--world`` are orthogonal to it. ``--resume RUN_DIR`` continues a killed
 run from its newest checkpoint (then only ``--steps``, ``--device``, ``--threads`` and ``--no-progress``
 may be given; a changed thread count or device may change the numerics, so the run is then no longer
-bit-identical to an uninterrupted one).
+bit-identical to an uninterrupted one). ``--continue-from PUBLISHED_DIR --out RUN_DIR`` continues a
+published run whose training checkpoint is gone, from its policy export, inexactly
+(`agents.trainer.continue_from_policy`).
 """
 from __future__ import annotations
 
