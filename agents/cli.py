@@ -102,6 +102,12 @@ def _check_train_args(parser: argparse.ArgumentParser, args) -> None:
             parser.error(f"--device={args.device!r}: {err}")
 
 
+def _fixed_flags_given(args, names) -> list[str]:
+    """The flags among `names` (argparse dests) given on the command line, plus --set if any."""
+    given = [f"--{k.replace('_', '-')}" for k in names if getattr(args, k) is not None]
+    return given + (["--set"] if args.overrides else [])
+
+
 def main_train(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_train_parser()
@@ -112,9 +118,8 @@ def main_train(argv=None) -> int:
     from agents.trainer import continue_from_policy, resume, train
 
     if args.continue_from is not None:
-        fixed = {k: getattr(args, k) for k in ("preset", "variant", "penalty", "difficulty", "world", "seed",
-                                               "record_every", "resume")}
-        given = [f"--{k.replace('_', '-')}" for k, v in fixed.items() if v is not None] + (["--set"] if args.overrides else [])
+        given = _fixed_flags_given(args, ("preset", "variant", "penalty", "difficulty", "world", "seed",
+                                          "record_every", "resume"))
         if given:
             print(f"error: --continue-from continues the run with its recorded config; {', '.join(given)} cannot "
                   "be given (only --out, --steps, --device, --threads, --no-progress)", file=sys.stderr)
@@ -131,9 +136,8 @@ def main_train(argv=None) -> int:
         print(f"run folder: {out}")
         return 0
     if args.resume is not None:
-        fixed = {k: getattr(args, k) for k in ("preset", "variant", "penalty", "difficulty", "world", "seed", "out",
-                                               "record_every")}
-        given = [f"--{k}" for k, v in fixed.items() if v is not None] + (["--set"] if args.overrides else [])
+        given = _fixed_flags_given(args, ("preset", "variant", "penalty", "difficulty", "world", "seed", "out",
+                                          "record_every"))
         if given:
             print(f"error: --resume continues the run with its recorded config; {', '.join(given)} cannot be "
                   "changed (only --steps, --device, --threads, --no-progress)", file=sys.stderr)

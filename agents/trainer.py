@@ -619,6 +619,25 @@ def _sub_seed(seed: int, stream: int) -> np.random.SeedSequence:
 # ==============================================================================================
 
 
+def refuse_existing_run(run_dir: str | Path) -> None:
+    """FileExistsError if `run_dir` already holds a run (a checkpoint or metrics.csv)."""
+    run_dir = Path(run_dir)
+    if checkpoint_paths(run_dir) or (run_dir / "metrics.csv").exists():
+        raise FileExistsError(f"run folder {run_dir} already holds a run; use --resume {run_dir} or another --out")
+
+
+def _run_changes(total_gradient_steps: int | None, device: str | None, threads: int | None) -> dict:
+    """The TrainConfig fields a resumed or continued run may change (those given)."""
+    changes = {}
+    if total_gradient_steps is not None:
+        changes["total_gradient_steps"] = int(total_gradient_steps)
+    if device is not None:
+        changes["device"] = device
+    if threads is not None:
+        changes["threads"] = int(threads)
+    return changes
+
+
 class RunFolder:
     """The self-describing run folder: config.json, command.txt, git.json, metrics.csv, eval.csv, checkpoints/."""
 
@@ -626,8 +645,7 @@ class RunFolder:
         self.path = Path(path)
 
     def create(self, cfg: TrainConfig, trainer: Trainer, argv=None) -> None:
-        if checkpoint_paths(self.path) or (self.path / "metrics.csv").exists():
-            raise FileExistsError(f"run folder {self.path} already holds a run; use --resume {self.path} or another --out")
+        refuse_existing_run(self.path)
         self.path.mkdir(parents=True, exist_ok=True)
         (self.path / "checkpoints").mkdir(exist_ok=True)
         self.write_config(cfg, trainer)
@@ -670,8 +688,7 @@ def train(cfg: TrainConfig, run_dir: str | Path | None = None, progress: bool | 
     """Train from scratch into `run_dir` (default runs/<timestamp>_<variant>_<penalty>); returns the folder."""
     run_dir = Path(run_dir) if run_dir is not None else default_run_dir(cfg)
     folder = RunFolder(run_dir)
-    if checkpoint_paths(run_dir) or (run_dir / "metrics.csv").exists():
-        raise FileExistsError(f"run folder {run_dir} already holds a run; use --resume {run_dir} or another --out")
+    refuse_existing_run(run_dir)
     trainer = Trainer(cfg, run_dir, progress)
     folder.create(cfg, trainer, argv)
     trainer.run()
@@ -685,13 +702,7 @@ def resume(run_dir: str | Path, total_gradient_steps: int | None = None, progres
     path = latest_checkpoint(run_dir)
     body = load_checkpoint(path, TRAIN_FORMAT)
     cfg = config_from_dict(body["config"])
-    changes = {}
-    if total_gradient_steps is not None:
-        changes["total_gradient_steps"] = int(total_gradient_steps)
-    if device is not None:
-        changes["device"] = device
-    if threads is not None:
-        changes["threads"] = int(threads)
+    changes = _run_changes(total_gradient_steps, device, threads)
     cfg = replace(cfg, **changes)
     for stale in (run_dir / "checkpoints").glob(".*.tmp"):  # a write the killed process did not finish
         stale.unlink(missing_ok=True)
@@ -744,17 +755,10 @@ def continue_from_policy(published_dir: str | Path, run_dir: str | Path, total_g
     agent = src / "agent.pt"
     if not agent.is_file():
         raise CheckpointError(f"continue_from={str(src)!r} has no agent.pt (a folder written by publish_run)")
-    if checkpoint_paths(run_dir) or (run_dir / "metrics.csv").exists():
-        raise FileExistsError(f"run folder {run_dir} already holds a run; use --resume {run_dir} or another --out")
+    refuse_existing_run(run_dir)
     body = load_checkpoint(agent, POLICY_FORMAT)
     cfg = config_from_dict(body["config"])
-    changes = {}
-    if total_gradient_steps is not None:
-        changes["total_gradient_steps"] = int(total_gradient_steps)
-    if device is not None:
-        changes["device"] = device
-    if threads is not None:
-        changes["threads"] = int(threads)
+    changes = _run_changes(total_gradient_steps, device, threads)
     changes["env_first_episode"] = cfg.env_first_episode + CONTINUE_EPISODE_OFFSET
     cfg = replace(cfg, **changes)
     c = body["counters"]
@@ -783,8 +787,8 @@ def continue_from_policy(published_dir: str | Path, run_dir: str | Path, total_g
         if (src / name).is_file():
             shutil.copyfile(src / name, run_dir / name)
             _truncate_csv(run_dir / name, step)
-    wall = [r for r in _read_rows(run_dir / "metrics.csv") if int(r["grad_step"]) <= step]
-    trainer.elapsed = float(wall[-1]["wall_s"]) if wall else 0.0
+    rows = _read_rows(run_dir / "metrics.csv")  # truncated to `step` above
+    trainer.elapsed = float(rows[-1]["wall_s"]) if rows else 0.0
     if (src / "git.json").is_file():
         shutil.copyfile(src / "git.json", run_dir / "git.json")  # the commit the run started from
     prev = []
