@@ -16,6 +16,7 @@ from __future__ import annotations
 from typing import Sequence
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from agents.processing import (
@@ -26,7 +27,8 @@ from agents.processing import (
     validate_variant,
 )
 
-__all__ = ["QNetwork", "count_parameters", "parameter_counts", "RTN_EXPLORER_PARAMETERS"]
+__all__ = ["QNetwork", "count_parameters", "parameter_counts", "RTN_EXPLORER_PARAMETERS", "cast_params",
+           "q_with_params", "fused_available", "fused_q"]
 
 #: Trainable parameters of RTN-Explorer stated by the paper (800*n + 256*s + 1,170,246, n=6, s=1).
 RTN_EXPLORER_PARAMETERS: int = 1_175_302
@@ -96,6 +98,7 @@ class QNetwork(nn.Module):
             in_f = hidden
         dense.append(nn.Linear(in_f, n_actions))
         self.head = nn.Sequential(*dense)
+        self._layers: tuple[list[list[str]], list[str]] | None = None  # see layers()
 
     def forward(self, branches: Sequence[torch.Tensor], scalar: torch.Tensor) -> torch.Tensor:
         """branches: tuple of ``[B, C, H, W]`` float; scalar ``[B, S]`` (or ``[B]`` if S = 1) -> ``[B, A]``."""
@@ -108,6 +111,91 @@ class QNetwork(nn.Module):
         feats = [net(x) for net, x in zip(self.branches, branches)]
         feats.append(scalar.to(feats[0].dtype))
         return self.head(torch.cat(feats, dim=1))
+
+    def layers(self) -> tuple[list[list[str]], list[str]]:
+        """Parameter-name prefixes of the layers, in order: ``([[conv, ...] per branch], [linear, ...])``;
+        ``prefix + ".weight"`` / ``".bias"`` are keys of ``named_parameters()``."""
+        if self._layers is None:
+            convs = [[f"branches.{b}.{i}" for i, m in enumerate(branch) if isinstance(m, nn.Conv2d)]
+                     for b, branch in enumerate(self.branches)]
+            linears = [f"head.{i}" for i, m in enumerate(self.head) if isinstance(m, nn.Linear)]
+            self._layers = (convs, linears)
+        return self._layers
+
+
+# ----------------------------------------------------------------------------------------------
+# The same network as functions of explicit weights (the trainer's fast path)
+# ----------------------------------------------------------------------------------------------
+
+
+def cast_params(net: nn.Module, dtype: torch.dtype) -> dict[str, torch.Tensor]:
+    """``{name: parameter.to(dtype)}`` of every parameter, differentiable (the gradient of a cast
+    weight flows back to the fp32 master weight): one cast per weight per gradient step, where
+    bf16 autocast casts the target network's weights in every forward."""
+    return {n: p.to(dtype) for n, p in net.named_parameters()}
+
+
+def _scalar_column(scalar: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+    return (scalar.unsqueeze(1) if scalar.dim() == 1 else scalar).to(dtype)
+
+
+def q_with_params(net: QNetwork, params: dict[str, torch.Tensor], branches: Sequence[torch.Tensor],
+                  scalar: torch.Tensor) -> torch.Tensor:
+    """``net(branches, scalar)`` computed with the weights `params` (e.g. ``cast_params``) instead of
+    net's own, differentiable with respect to them; the arithmetic is the dtype of the weights and
+    branches (both bf16: what bf16 autocast computes). ``[B, A]``."""
+    convs, linears = net.layers()
+    feats = []
+    for names, x in zip(convs, branches):
+        for n in names:
+            x = torch.relu(F.conv2d(x, params[n + ".weight"], params[n + ".bias"]))
+        feats.append(x.flatten(1))
+    h = torch.cat(feats + [_scalar_column(scalar, feats[0].dtype)], dim=1)
+    for i, n in enumerate(linears):
+        h = F.linear(h, params[n + ".weight"], params[n + ".bias"])
+        if i < len(linears) - 1:
+            h = torch.relu(h)
+    return h
+
+
+def fused_available(x: torch.Tensor) -> bool:
+    """Whether ``fused_q`` runs on tensors like `x`: a CPU float32/bfloat16 tensor with oneDNN."""
+    return (x.device.type == "cpu" and x.dtype in (torch.float32, torch.bfloat16)
+            and torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_convolution_pointwise"))
+
+
+def fused_q(net: QNetwork, params: Sequence[dict[str, torch.Tensor]], branches: Sequence[torch.Tensor],
+            scalar: torch.Tensor) -> list[torch.Tensor]:
+    """Q-values ``[B, A]`` of ``len(params)`` networks of net's architecture (weights ``params[i]``, e.g.
+    the online and the target network, in the branches' dtype) on the same input, for inference only.
+
+    The values of ``q_with_params`` for each (tests), with fewer passes over memory: oneDNN's fused
+    convolution + ReLU and linear + ReLU, and the first convolution of each branch run once for all
+    networks with their filters stacked (a 6 -> 32 convolution costs about what 6 -> 16 does here),
+    the later ones as one grouped convolution. Needs ``fused_available(branches[0])``."""
+    if not params:
+        raise ValueError("fused_q needs the weights of at least one network")
+    conv_pw = torch.ops.mkldnn._convolution_pointwise
+    linear_pw = torch.ops.mkldnn._linear_pointwise
+    convs, linears = net.layers()
+    k = len(params)
+    feats: list[list[torch.Tensor]] = [[] for _ in range(k)]
+    for names, x in zip(convs, branches):
+        for j, n in enumerate(names):
+            w = params[0][n + ".weight"] if k == 1 else torch.cat([p[n + ".weight"] for p in params])
+            b = params[0][n + ".bias"] if k == 1 else torch.cat([p[n + ".bias"] for p in params])
+            x = conv_pw(x, w, b, [0, 0], [1, 1], [1, 1], 1 if j == 0 else k, "relu", [], "")
+        c = x.shape[1] // k
+        for i in range(k):
+            feats[i].append(x[:, i * c:(i + 1) * c].flatten(1))
+    col = _scalar_column(scalar, feats[0][0].dtype)
+    out = []
+    for p, f in zip(params, feats):
+        h = torch.cat(f + [col], dim=1)
+        for n in linears[:-1]:
+            h = linear_pw(h, p[n + ".weight"], p[n + ".bias"], "relu", [], "")
+        out.append(F.linear(h, p[linears[-1] + ".weight"], p[linears[-1] + ".bias"]))
+    return out
 
 
 def count_parameters(module: nn.Module) -> int:

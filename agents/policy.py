@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from agents.checkpoint import CheckpointError, check_same_network, load_policy_weights, network_info
-from agents.network import QNetwork
+from agents.network import QNetwork, fused_available, fused_q
 from benchmark.env.state import Action
 from agents.processing import (DEFAULT_GLOBAL_CELL, DEFAULT_LOCAL_SIZE, ENERGY_SCALE, PackedView, process_packed,
                                quantize_maps, views_to_float)
@@ -73,8 +73,7 @@ def sync_acting_copy(dst: torch.nn.Module, src: torch.nn.Module) -> None:
     if dst is src:
         return
     with torch.no_grad():
-        for d, w in zip(dst.parameters(), src.parameters()):
-            d.copy_(w)
+        torch._foreach_copy_(list(dst.parameters()), list(src.parameters()))
 
 
 def pack_active(obs, variant: str, g: int = DEFAULT_GLOBAL_CELL, l: int = DEFAULT_LOCAL_SIZE,
@@ -136,13 +135,20 @@ def batched_q(net: torch.nn.Module, packed: Sequence[PackedView], energy: np.nda
                 b = torch.cat([b, b.new_zeros((kp - k,) + tuple(b.shape[1:]))])
                 e = torch.cat([e, e.new_zeros((kp - k,) + tuple(e.shape[1:]))])
             pairs.append((b.to(device, non_blocking=True), e.to(device, non_blocking=True)))
-        views = views_to_float(pairs, variant, g, energy_scale=energy_scale)
-        if channels_last:
-            views = tuple(x.contiguous(memory_format=torch.channels_last) for x in views)
         en = torch.zeros(kp, dtype=torch.float32)
         en[:k] = torch.from_numpy(energy)
+        en = en.to(device)
+        dtype = next(net.parameters()).dtype  # an `acting_copy` holds bf16 weights under bf16
+        if precision == "bf16" and dtype == torch.bfloat16:
+            # the views rounded to bf16 as autocast would round them, then bf16 arithmetic throughout
+            views = views_to_float(pairs, variant, g, energy_scale=energy_scale, dtype=dtype,
+                                   channels_last=channels_last)
+            if fused_available(views[0]):
+                return fused_q(net, [dict(net.named_parameters())], views, en)[0][:k].float().cpu()
+            return net(views, en)[:k].float().cpu()
+        views = views_to_float(pairs, variant, g, energy_scale=energy_scale, channels_last=channels_last)
         with autocast(device, precision):
-            q = net(views, en.to(device))
+            q = net(views, en)
         return q[:k].float().cpu()
 
 

@@ -347,21 +347,36 @@ def views_to_float(
     energy_scale: int = ENERGY_SCALE,
     energy_channel: int = ENERGY_CHANNEL,
     dtype: torch.dtype = torch.float32,
+    channels_last: bool = False,
 ) -> tuple[torch.Tensor, ...]:
     """Inverse of ``process_packed``: float branch tensors ``[B, C, H, W]`` equal to ``process``'s.
 
     Each ``packed[i]`` is a ``PackedView`` or any ``(binary, energy)`` pair of tensors, e.g. rows
     gathered from a replay buffer (batch dimensions must match). Global branches are divided by
-    g*g, the energy channel additionally by energy_scale.
+    g*g, the energy channel additionally by energy_scale. Every value is computed in float32 and
+    rounded once to `dtype` (bf16: what autocast would round the float32 view to); channels_last
+    writes it straight into that memory format (what the network's convolutions want on the CPU).
     """
     kinds = branch_kinds(variant)
     if len(packed) != len(kinds):
         raise ValueError(f"variant {variant!r} has {len(kinds)} branch(es); got {len(packed)}")
     out = []
+    e = energy_channel
     for kind, (binary, energy) in zip(kinds, packed):
         k = g * g if kind == "global" else 1
-        bf = binary.to(dtype) / k
-        ef = energy.to(dtype) / (k * energy_scale)
-        e = energy_channel
-        out.append(torch.cat([bf[:, :e], ef, bf[:, e:]], dim=1))
+        b, c1, h, w = binary.shape
+        if channels_last:
+            x = torch.empty((b, h, w, c1 + 1), dtype=dtype, device=binary.device).permute(0, 3, 1, 2)
+        else:
+            x = torch.empty((b, c1 + 1, h, w), dtype=dtype, device=binary.device)
+        # Counts (at most 255) are exact in bf16, and a bf16 division rounds the float32 quotient
+        # once, so dividing in `dtype` gives the float32 value rounded to it; energy units (up to
+        # 4050) are not exact in bf16 and are divided in float32. Then same-dtype copies into x.
+        counts = binary.to(dtype)
+        if k > 1:
+            counts.div_(k)
+        x[:, :e].copy_(counts[:, :e])
+        x[:, e : e + 1].copy_(energy.to(torch.float32).div_(k * energy_scale))
+        x[:, e + 1 :].copy_(counts[:, e:])
+        out.append(x)
     return tuple(out)

@@ -56,8 +56,8 @@ from torch import nn
 from agents.checkpoint import (REPLAY_FORMAT, TRAIN_FORMAT, CheckpointError, check_same_network, checkpoint_paths,
                                latest_checkpoint, load_checkpoint, network_info, save_checkpoint, export_policy)
 from agents.config import TrainConfig, config_from_dict
-from agents.network import QNetwork, count_parameters
-from agents.policy import (LAND, RTNPolicy, acting_copy, autocast, batched_q, landing_available, mask_unavailable,
+from agents.network import QNetwork, cast_params, count_parameters, fused_available, fused_q, q_with_params
+from agents.policy import (LAND, RTNPolicy, acting_copy, batched_q, landing_available, mask_unavailable,
                            pack_active, resolve_device, sample_actions, softmax_policy, sync_acting_copy,
                            world_energy_scale)
 from agents.processing import views_to_float
@@ -293,6 +293,8 @@ class Trainer:
         self._checked_steps = 0
 
         self.recorder = None          # benchmark.recording.Recorder when cfg.record_every > 0
+        # oneDNN's fused kernels for the two forwards on s' (CPU; not inside torch.compile, which fuses itself)
+        self._fused = not cfg.compile and fused_available(torch.empty(0, device=self.device))
         self._step_fn = (torch.compile(self._gradient_step, mode=cfg.compile_mode, dynamic=False)
                          if cfg.compile else self._gradient_step)
 
@@ -387,17 +389,26 @@ class Trainer:
     # ------------------------------------------------------------------------------------------
     def _gradient_step(self, views, energy, action, reward, done, next_views, next_energy, next_land_ok=None):
         cfg = self.cfg
-        s = views_to_float(views, cfg.variant, cfg.global_cell, energy_scale=self.energy_scale)
-        s2 = views_to_float(next_views, cfg.variant, cfg.global_cell, energy_scale=self.energy_scale)
-        if cfg.channels_last:
-            s = tuple(x.contiguous(memory_format=torch.channels_last) for x in s)
-            s2 = tuple(x.contiguous(memory_format=torch.channels_last) for x in s2)
-        with autocast(self.device, cfg.precision):
-            with torch.no_grad():
-                q_next_online = mask_unavailable(self.online(s2, next_energy).float(), next_land_ok)
-                q_next_target = self.target(s2, next_energy).float()
-                y = ddqn_target(reward, done, q_next_online, q_next_target, cfg.gamma)
-            q = self.online(s, energy).float()
+        bf16 = cfg.precision == "bf16"
+        dtype = torch.bfloat16 if bf16 else torch.float32
+        s = views_to_float(views, cfg.variant, cfg.global_cell, energy_scale=self.energy_scale, dtype=dtype,
+                           channels_last=cfg.channels_last)
+        s2 = views_to_float(next_views, cfg.variant, cfg.global_cell, energy_scale=self.energy_scale, dtype=dtype,
+                            channels_last=cfg.channels_last)
+        # bf16: the weights cast once per step (the online cast is differentiable: its gradient reaches
+        # the fp32 master weights), i.e. what bf16 autocast computes, without its per-forward casts
+        online = cast_params(self.online, dtype) if bf16 else dict(self.online.named_parameters())
+        with torch.no_grad():
+            target = cast_params(self.target, dtype) if bf16 else dict(self.target.named_parameters())
+            online_now = {n: p.detach() for n, p in online.items()}
+            if self._fused:  # both networks on s' in one pass of fused oneDNN kernels
+                q_next_online, q_next_target = fused_q(self.online, [online_now, target], s2, next_energy)
+            else:
+                q_next_online = q_with_params(self.online, online_now, s2, next_energy)
+                q_next_target = q_with_params(self.online, target, s2, next_energy)
+            q_next_online = mask_unavailable(q_next_online.float(), next_land_ok)
+            y = ddqn_target(reward, done, q_next_online, q_next_target.float(), cfg.gamma)
+        q = q_with_params(self.online, online, s, energy).float()
         loss, q_taken = td_loss(q, action, y)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()

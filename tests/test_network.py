@@ -106,3 +106,62 @@ def test_bad_inputs():
         net((torch.zeros(1, 6, 21, 21),), torch.zeros(1, 1))
     with pytest.raises(ValueError, match="too small"):
         QNetwork("global_local", map_size=14, l=9)  # global 4x4 cannot take two 5x5 convolutions
+
+
+# ----------------------------------------------------------------------------------------------
+# The functional forms the trainer uses: q_with_params (differentiable) and fused_q (inference)
+# ----------------------------------------------------------------------------------------------
+
+
+def _inputs(net, batch=5, seed=0):
+    gen = torch.Generator().manual_seed(seed)
+    return [torch.rand(batch, *s, generator=gen) for s in net.branch_shapes], torch.rand(batch, generator=gen)
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_q_with_params_is_the_module_forward_and_bf16_autocast(variant):
+    from agents.network import cast_params, q_with_params
+
+    torch.manual_seed(0)
+    net = QNetwork(variant)
+    x, s = _inputs(net)
+    assert torch.equal(q_with_params(net, dict(net.named_parameters()), x, s), net(x, s))
+    # bf16 weights and views: what autocast computes, forward and gradient (to the fp32 weights)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        ref = net(x, s)
+    ref.float().square().sum().backward()
+    ref_grads = [p.grad.clone() for p in net.parameters()]
+    net.zero_grad(set_to_none=True)
+    got = q_with_params(net, cast_params(net, torch.bfloat16), [v.to(torch.bfloat16) for v in x], s)
+    got.float().square().sum().backward()
+    assert got.dtype == torch.bfloat16 and torch.equal(got, ref)
+    assert all(p.grad.dtype == torch.float32 and torch.equal(p.grad, g) for p, g in zip(net.parameters(), ref_grads))
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_fused_q_gives_each_networks_q_values(variant):
+    from agents.network import cast_params, fused_available, fused_q, q_with_params
+
+    torch.manual_seed(1)
+    a, b = QNetwork(variant), QNetwork(variant)
+    x, s = _inputs(a, batch=7)
+    if not fused_available(x[0]):
+        pytest.skip("oneDNN is not available")
+    for dtype in (torch.float32, torch.bfloat16):
+        for channels_last in (False, True):
+            v = [t.to(dtype) for t in x]
+            if channels_last:
+                v = [t.contiguous(memory_format=torch.channels_last) for t in v]
+            pa, pb = cast_params(a, dtype), cast_params(b, dtype)
+            with torch.no_grad():
+                want = [q_with_params(a, pa, v, s), q_with_params(b, pb, v, s)]
+                got_pair = fused_q(a, [pa, pb], v, s)
+                got_one = fused_q(a, [pb], v, s)
+            for got, ref in ((got_pair[0], want[0]), (got_pair[1], want[1]), (got_one[0], want[1])):
+                assert got.dtype == dtype and got.shape == (7, 6)
+                if dtype == torch.bfloat16:  # the same bf16 arithmetic
+                    assert torch.equal(got, ref)
+                else:  # oneDNN's fp32 kernels round differently from ATen's
+                    torch.testing.assert_close(got, ref, rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="at least one"):
+        fused_q(a, [], x, s)

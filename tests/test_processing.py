@@ -337,3 +337,21 @@ def test_quantize_rejects_inexact(gen):
     with pytest.raises(ValueError, match="int16"):
         process_packed(maps, torch.zeros(2, 2, dtype=torch.long), "global_local", g=3, l=5, energy_scale=4000, check=False)
     quantize_maps(maps)  # exact maps pass
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+@pytest.mark.parametrize("channels_last", [False, True])
+def test_views_to_float_rounds_each_exact_value_once(dtype, channels_last):
+    """Every count 0..255 and every energy 0..4050 comes out as its float32 value rounded once to
+    `dtype` (bf16: what autocast would make of the float32 view), in the asked memory format."""
+    counts = torch.arange(256, dtype=torch.uint8).repeat(16)[:4051]
+    binary = torch.stack([counts.roll(i) for i in range(5)]).view(1, 5, 1, 4051)
+    energy = torch.arange(4051, dtype=torch.int16).view(1, 1, 1, 4051)
+    local = (binary.clamp(max=1), energy % (ENERGY_SCALE + 1))
+    got = views_to_float([(binary, energy), local], "global_local", g=3, dtype=dtype, channels_last=channels_last)
+    want = [torch.cat([binary.double() / 9, energy.double() / (9 * ENERGY_SCALE)], 1).float().to(dtype),
+            torch.cat([local[0].double(), local[1].double() / ENERGY_SCALE], 1).float().to(dtype)]
+    fmt = torch.channels_last if channels_last else torch.contiguous_format
+    for g_, w in zip(got, want):
+        assert g_.dtype == dtype and g_.is_contiguous(memory_format=fmt)
+        assert torch.equal(g_, w)

@@ -79,6 +79,55 @@ def test_soft_update_moves_target_by_tau():
 # ----------------------------------------------------------------------------------------------
 
 
+def _reference_gradient_step(t, b):
+    """One DDQN gradient step straight from Eq. 26-27 on the modules, under bf16 autocast for bf16
+    (the trainer's fast path must compute exactly this)."""
+    from agents.policy import autocast, mask_unavailable
+    from agents.processing import views_to_float
+
+    cfg = t.cfg
+    s, s2 = (views_to_float(v, cfg.variant, cfg.global_cell, energy_scale=t.energy_scale)
+             for v in (b.views, b.next_views))
+    with autocast(t.device, cfg.precision):
+        with torch.no_grad():
+            q_next_online = mask_unavailable(t.online(s2, b.next_energy).float(), b.next_land_ok)
+            y = ddqn_target(b.reward, b.done, q_next_online, t.target(s2, b.next_energy).float(), cfg.gamma)
+        q = t.online(s, b.energy).float()
+    loss, _ = td_loss(q, b.action, y)
+    t.optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    t.optimizer.step()
+    soft_update_(t.target, t.online, cfg.tau)
+    return loss.detach()
+
+
+@pytest.mark.parametrize("precision,channels_last", [("bf16", True), ("bf16", False), ("fp32", True)])
+def test_gradient_step_is_the_reference_ddqn_step(precision, channels_last):
+    """The trainer's step (weights cast once, oneDNN's fused forwards of both networks on s') ends
+    with the parameters of the plain autocast step on the modules: bit for bit in bf16, to float32
+    rounding in fp32 (oneDNN's fp32 kernels round differently)."""
+    from agents.trainer import Trainer
+
+    cfg = make_config("smoke", world="tight", precision=precision, channels_last=channels_last,
+                      fused_adam=True, buffer_size=400, batch_size=16)
+    fast, ref = Trainer(cfg, None, progress=False), Trainer(cfg, None, progress=False)
+    for t in (fast, ref):
+        while len(t.buffer) < t.prefill_target:
+            t.collect_step(random_actions=True)
+    for _ in range(3):
+        b = fast.buffer.sample(cfg.batch_size)
+        loss_fast, _ = fast._step_fn(b.views, b.energy, b.action, b.reward, b.done, b.next_views, b.next_energy,
+                                     b.next_land_ok)
+        loss_ref = _reference_gradient_step(ref, ref.buffer.gather(b.index))
+        assert math.isclose(float(loss_fast), float(loss_ref), rel_tol=1e-5)
+    for net in ("online", "target"):
+        for (name, p), q in zip(getattr(fast, net).named_parameters(), getattr(ref, net).parameters()):
+            if precision == "bf16":
+                assert torch.equal(p, q), (net, name)
+            else:
+                torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-7)
+
+
 def test_paper_preset_is_spec_section_10():
     p = PRESETS["paper"]
     assert (p.gamma, p.tau, p.lr, p.amsgrad, p.buffer_size, p.batch_size) == (0.95, 0.005, 3e-5, True, 50_000, 128)
