@@ -32,7 +32,7 @@ from pathlib import Path
 from agents.config import make_config
 from agents.replay import bytes_per_transition
 
-__all__ = ["section", "train_speed", "collect_speed"]
+__all__ = ["section", "train_speed", "collect_speed", "ab_compare"]
 
 ROOT = Path(__file__).resolve().parents[1]
 RTN_CHECKPOINT = ROOT / "results" / "checkpoints" / "table2" / "global_local+centering" / "agent.pt"
@@ -246,21 +246,104 @@ def _plot_check(out, steps):
     plt.close(fig)
 
 
+# ----------------------------------------------------------------------------------------------
+# Two versions in one run: the working tree against a git revision, alternating
+# ----------------------------------------------------------------------------------------------
+
+_AB_CODE = """
+import json, sys, torch
+from agents.bench import collect_speed, train_speed
+what, threads, quick = sys.argv[1], int(sys.argv[2]), sys.argv[3] == "quick"
+torch.set_num_threads(threads)
+if what == "train":
+    r = train_speed("bf16", False, steps=5 if quick else 100, repeats=1 if quick else 3, threads=threads)
+    r = r["steps_per_s"]
+else:
+    r = collect_speed(steps=5 if quick else 200, repeats=1 if quick else 3, threads=threads)["transitions_per_s"]
+print(json.dumps(r))
+"""
+
+
+def ab_compare(rev: str, rounds: int = 3, threads: int = 1, what: tuple[str, ...] = ("train", "collect"),
+               quick: bool = False) -> dict:
+    """`train_speed` (steps/s, the cpu preset's bf16 eager step) and `collect_speed` (transitions/s,
+    fresh network) of the working tree and of git revision `rev` (checked out in a temporary
+    worktree), each measured in a fresh process, the two versions alternating for `rounds` rounds
+    so that both see the same machine (quick: a few steps each, to test the plumbing). Returns
+    per-round figures, medians and the median of the per-round ratios (working tree / rev)."""
+    import os
+    import subprocess
+    import sys
+    import tempfile
+
+    if threads < 1 or rounds < 1:
+        raise ValueError(f"threads and rounds must be >= 1; got threads={threads}, rounds={rounds}")
+    bad = [w for w in what if w not in ("train", "collect")]
+    if bad:
+        raise ValueError(f"what={bad}; allowed values: 'train', 'collect'")
+    sha = subprocess.run(["git", "rev-parse", "--verify", f"{rev}^{{commit}}"], cwd=ROOT, capture_output=True,
+                         text=True)
+    if sha.returncode:
+        raise ValueError(f"rev={rev!r} is not a git revision of {ROOT}")
+    sha = sha.stdout.strip()
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+    dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT,
+                                capture_output=True, text=True).stdout.strip())
+    tmp = Path(tempfile.mkdtemp(prefix="bench_ab_")) / "rev"
+    subprocess.run(["git", "worktree", "add", "--detach", "-f", str(tmp), sha], cwd=ROOT, check=True,
+                   capture_output=True)
+    trees = {"working_tree": ROOT, "rev": tmp}
+    out: dict = {"rev": rev, "rev_commit": sha, "working_tree_commit": head, "working_tree_dirty": dirty,
+                 "threads": threads, "rounds": rounds}
+    try:
+        for w in what:
+            runs: dict[str, list[float]] = {k: [] for k in trees}
+            for _ in range(rounds):
+                for k, path in trees.items():
+                    res = subprocess.run([sys.executable, "-c", _AB_CODE, w, str(threads),
+                                          "quick" if quick else "full"], cwd=path,
+                                         env={**os.environ, "PYTHONPATH": str(path)},
+                                         capture_output=True, text=True)
+                    if res.returncode:
+                        raise RuntimeError(f"{w} bench of {k} ({path}) failed:\n{res.stderr[-2000:]}")
+                    runs[k].append(float(res.stdout.strip().splitlines()[-1]))
+            out[w] = {"unit": "gradient steps/s" if w == "train" else "agent transitions/s",
+                      **{k: {"runs": v, "median": statistics.median(v)} for k, v in runs.items()},
+                      "median_ratio": statistics.median(a / b for a, b in zip(runs["working_tree"], runs["rev"]))}
+    finally:
+        subprocess.run(["git", "worktree", "remove", "--force", str(tmp)], cwd=ROOT, capture_output=True)
+    return out
+
+
 def main(argv=None) -> int:
-    """``python -m agents.bench [--quick]`` (the section as JSON) or ``bf16-check [--steps N] [--out DIR]``."""
+    """``python -m agents.bench [--quick]`` (the section as JSON), ``bf16-check [--steps N] [--out DIR]``,
+    or ``ab --rev REV [--rounds K] [--threads T]`` (the working tree against git revision REV)."""
     import argparse
     import json
 
     p = argparse.ArgumentParser(prog="python -m agents.bench", description=main.__doc__)
-    p.add_argument("what", nargs="?", default="section", choices=("section", "bf16-check"))
+    p.add_argument("what", nargs="?", default="section", choices=("section", "bf16-check", "ab"))
     p.add_argument("--quick", action="store_true")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--steps", type=int, default=6_000)
     p.add_argument("--out", default="results/bf16_check")
     p.add_argument("--work", default=None, help="folder for the two run folders (default: a temp folder)")
+    p.add_argument("--rev", default="HEAD", help="ab: the git revision to compare the working tree with")
+    p.add_argument("--rounds", type=int, default=3, help="ab: alternating rounds")
+    p.add_argument("--threads", type=int, default=1, help="ab: torch threads")
+    p.add_argument("--json-out", default=None, help="ab: also write the result to this file")
     args = p.parse_args(argv)
     if args.what == "bf16-check":
         print(json.dumps(bf16_learning_check(args.out, args.steps, work_dir=args.work), indent=2))
+    elif args.what == "ab":
+        try:
+            res = ab_compare(args.rev, rounds=args.rounds, threads=args.threads)
+        except ValueError as err:
+            p.error(str(err))
+        text = json.dumps(res, indent=2)
+        if args.json_out:
+            Path(args.json_out).write_text(text + "\n")
+        print(text)
     else:
         print(json.dumps(section(args), indent=2))
     return 0

@@ -421,3 +421,23 @@ def test_bench_train_section_quick():
     if RTN_CHECKPOINT.is_file():
         assert out["collect_agent_transitions_per_s_trained"] > 0
         assert 0 < out["collect_config_trained"]["active_uavs_per_env"] <= 6
+
+
+def test_bench_ab_compares_the_working_tree_with_a_revision():
+    """`python -m agents.bench ab --rev REV`: both versions measured, alternating; bad input named."""
+    from agents.bench import ab_compare
+
+    def worktrees():
+        return subprocess.run(["git", "worktree", "list"], cwd=ROOT, capture_output=True, text=True).stdout
+
+    before = worktrees()
+    out = ab_compare("HEAD", rounds=1, what=("train",), quick=True)
+    assert out["rev"] == "HEAD" and len(out["rev_commit"]) == 40
+    for tree in ("working_tree", "rev"):
+        assert len(out["train"][tree]["runs"]) == 1 and out["train"][tree]["median"] > 0
+    assert out["train"]["median_ratio"] > 0
+    for kwargs, needle in (({"rev": "no-such-rev"}, "not a git revision"), ({"rev": "HEAD", "rounds": 0}, "rounds"),
+                           ({"rev": "HEAD", "what": ("eval",)}, "allowed values")):
+        with pytest.raises(ValueError, match=needle):
+            ab_compare(**kwargs)
+    assert worktrees() == before  # the temporary worktree is gone
