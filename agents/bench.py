@@ -3,9 +3,10 @@
 Figures (each the median of `args.repeats` timed repeats after a warm-up):
 
 * ``train_steps_per_s``: gradient steps per second of RTN-Explorer at batch 128 with the `cpu`
-  preset's numerics (bf16 autocast, eager, channels-last, fused Adam, 1 thread, fp32 master
-  weights), through the trainer's own code path: uniform sampling from the packed replay buffer,
-  unpacking to float, DDQN target, loss, backward, Adam(amsgrad), soft update.
+  preset's numerics (bf16 weights cast once per step from fp32 masters, eager, channels-last,
+  fused Adam, 1 thread), through the trainer's own code path: uniform sampling from the packed
+  replay buffer, unpacking to bf16, both networks on s' in one fused pass, DDQN target, loss,
+  backward, Adam(amsgrad), soft update.
 * ``train_steps_per_s_by_mode``: the same for fp32/bf16 x eager/compiled (torch.compile of the whole
   step; not with ``--quick``, which measures the cpu preset's mode only, to stay fast), and
   ``compile_s_<precision>``: the first compiled call (compile time; inductor caches kernels on disk,

@@ -110,8 +110,9 @@ class TrainConfig:
     device: str = "auto"
     """"auto" (CUDA when available, else CPU), "cpu", "cuda" or "cuda:N"."""
     precision: str = "fp32"
-    """"fp32", or "bf16": forward and backward under torch.autocast(bfloat16) with fp32 master
-    weights, fp32 optimizer state and an fp32 loss (PRECISIONS)."""
+    """"fp32", or "bf16": forward and backward in bfloat16, exactly what torch.autocast(bfloat16)
+    computes (weights cast from fp32 masters once per gradient step; a test compares the two bit for
+    bit), with fp32 optimizer state and an fp32 loss (PRECISIONS)."""
     compile: bool = False
     """torch.compile the whole gradient step (forward, DDQN target, loss, backward, Adam, soft update)."""
     compile_mode: str = "default"
@@ -238,7 +239,7 @@ from `paper`, every one of them:
   replay ratio) instead of ~32, and the run sees ~800,000 environment steps (~1,900 episodes, i.e.
   maps) instead of ~200,000 (~500): data is cheap here (collection costs ~6-8 % of the wall clock),
   gradient steps are not;
-* precision bf16 (autocast; fp32 master weights, optimizer state and loss), channels_last True,
+* precision bf16 (autocast's arithmetic; fp32 master weights, optimizer state and loss), channels_last True,
   fused Adam: speed only (see results/bf16_check/ for the bf16-vs-fp32 learning check). compile
   stays False: on this CPU, eager bf16 with the fused Adam was as fast as or faster than the compiled
   step (about 60 vs 56 gradient steps/s with 2 threads, 39 vs 35 with 1) and needs no compile time;
