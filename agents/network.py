@@ -99,6 +99,7 @@ class QNetwork(nn.Module):
         dense.append(nn.Linear(in_f, n_actions))
         self.head = nn.Sequential(*dense)
         self._layers: tuple[list[list[str]], list[str]] | None = None  # see layers()
+        self._params: dict[str, nn.Parameter] | None = None  # see param_dict()
 
     def forward(self, branches: Sequence[torch.Tensor], scalar: torch.Tensor) -> torch.Tensor:
         """branches: tuple of ``[B, C, H, W]`` float; scalar ``[B, S]`` (or ``[B]`` if S = 1) -> ``[B, A]``."""
@@ -111,6 +112,14 @@ class QNetwork(nn.Module):
         feats = [net(x) for net, x in zip(self.branches, branches)]
         feats.append(scalar.to(feats[0].dtype))
         return self.head(torch.cat(feats, dim=1))
+
+    def param_dict(self) -> dict[str, nn.Parameter]:
+        """``dict(self.named_parameters())``, built once (walking the modules costs ~0.2 ms per
+        collection step otherwise). The parameters stay the same objects through ``.to()``,
+        ``load_state_dict`` and ``copy.deepcopy``, so the dict stays valid."""
+        if self._params is None:
+            self._params = dict(self.named_parameters())
+        return self._params
 
     def layers(self) -> tuple[list[list[str]], list[str]]:
         """Parameter-name prefixes of the layers, in order: ``([[conv, ...] per branch], [linear, ...])``;
@@ -132,7 +141,8 @@ def cast_params(net: nn.Module, dtype: torch.dtype) -> dict[str, torch.Tensor]:
     """``{name: parameter.to(dtype)}`` of every parameter, differentiable (the gradient of a cast
     weight flows back to the fp32 master weight): one cast per weight per gradient step, where
     bf16 autocast casts the target network's weights in every forward."""
-    return {n: p.to(dtype) for n, p in net.named_parameters()}
+    named = net.param_dict() if isinstance(net, QNetwork) else dict(net.named_parameters())
+    return {n: p.to(dtype) for n, p in named.items()}
 
 
 def _scalar_column(scalar: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:

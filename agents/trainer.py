@@ -397,9 +397,9 @@ class Trainer:
                             channels_last=cfg.channels_last)
         # bf16: the weights cast once per step (the online cast is differentiable: its gradient reaches
         # the fp32 master weights), i.e. what bf16 autocast computes, without its per-forward casts
-        online = cast_params(self.online, dtype) if bf16 else dict(self.online.named_parameters())
+        online = cast_params(self.online, dtype) if bf16 else self.online.param_dict()
         with torch.no_grad():
-            target = cast_params(self.target, dtype) if bf16 else dict(self.target.named_parameters())
+            target = cast_params(self.target, dtype) if bf16 else self.target.param_dict()
             online_now = {n: p.detach() for n, p in online.items()}
             if self._fused:  # both networks on s' in one pass of fused oneDNN kernels
                 q_next_online, q_next_target = fused_q(self.online, [online_now, target], s2, next_energy)

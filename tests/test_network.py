@@ -165,3 +165,19 @@ def test_fused_q_gives_each_networks_q_values(variant):
                     torch.testing.assert_close(got, ref, rtol=1e-5, atol=1e-6)
     with pytest.raises(ValueError, match="at least one"):
         fused_q(a, [], x, s)
+
+
+def test_param_dict_stays_the_modules_parameters():
+    """param_dict() is built once; it must still be the network's parameters after deepcopy, a dtype
+    or memory-format conversion and load_state_dict (the acting copy relies on it)."""
+    import copy
+
+    net = QNetwork("global_local+centering")
+    assert list(net.param_dict()) == [n for n, _ in net.named_parameters()]
+    twin = copy.deepcopy(net).to(torch.bfloat16).to(memory_format=torch.channels_last)
+    other = QNetwork("global_local+centering")
+    twin.load_state_dict(other.state_dict())
+    for (name, p), q in zip(twin.named_parameters(), twin.param_dict().values()):
+        assert p is q and q.dtype == torch.bfloat16, name
+    assert all(torch.equal(a, b.to(torch.bfloat16)) for a, b in zip(twin.param_dict().values(), other.parameters()))
+    assert all(p is q for p, q in zip(net.parameters(), net.param_dict().values()))
