@@ -227,7 +227,7 @@ CPU = replace(
     stats_window=100,
 )
 """`cpu`: the recipe for about 1.5 hours on this 2-core CPU (about 1.4 h with 1 thread at ~41 gradient
-steps/s; about 1 h with ``--threads 2`` at ~55/s when nobody else uses the machine; session 8's
+steps/s; about 1 h with ``--threads 2`` at ~54/s when nobody else uses the machine; session 8's
 bench). Differences
 from `paper`, every one of them:
 
@@ -243,7 +243,7 @@ from `paper`, every one of them:
 * precision bf16 (autocast's arithmetic; fp32 master weights, optimizer state and loss), channels_last True,
   fused Adam: speed only (see results/bf16_check/ for the bf16-vs-fp32 learning check). compile
   stays False: on this CPU, eager bf16 with the fused Adam was as fast as or faster than the compiled
-  step (41 vs 32 gradient steps/s with 1 thread in session 8) and needs no compile time;
+  step (40.5 vs 35.7 gradient steps/s with 1 thread in session 8) and needs no compile time;
 * threads 1: the machine is shared; with 2 OpenMP threads a gradient step is ~1.5x faster on an
   idle machine but collapses to 1-4 steps/s as soon as another process competes for a core
   (every parallel region waits for the descheduled thread), while 1 thread keeps 35-41/s. Use
