@@ -28,7 +28,7 @@ from agents.processing import (
 )
 
 __all__ = ["QNetwork", "count_parameters", "parameter_counts", "RTN_EXPLORER_PARAMETERS", "cast_params",
-           "q_with_params", "fused_available", "fused_q"]
+           "params_of", "q_with_params", "fused_available", "fused_q"]
 
 #: Trainable parameters of RTN-Explorer stated by the paper (800*n + 256*s + 1,170,246, n=6, s=1).
 RTN_EXPLORER_PARAMETERS: int = 1_175_302
@@ -137,12 +137,16 @@ class QNetwork(nn.Module):
 # ----------------------------------------------------------------------------------------------
 
 
+def params_of(net: nn.Module) -> dict[str, torch.Tensor]:
+    """``{name: parameter}`` of any module (a `QNetwork`'s cached ``param_dict()``)."""
+    return net.param_dict() if isinstance(net, QNetwork) else dict(net.named_parameters())
+
+
 def cast_params(net: nn.Module, dtype: torch.dtype) -> dict[str, torch.Tensor]:
     """``{name: parameter.to(dtype)}`` of every parameter, differentiable (the gradient of a cast
     weight flows back to the fp32 master weight): one cast per weight per gradient step, where
     bf16 autocast casts the target network's weights in every forward."""
-    named = net.param_dict() if isinstance(net, QNetwork) else dict(net.named_parameters())
-    return {n: p.to(dtype) for n, p in named.items()}
+    return {n: p.to(dtype) for n, p in params_of(net).items()}
 
 
 def _scalar_column(scalar: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:

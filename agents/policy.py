@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from agents.checkpoint import CheckpointError, check_same_network, load_policy_weights, network_info
-from agents.network import QNetwork, fused_available, fused_q
+from agents.network import QNetwork, fused_available, fused_q, params_of
 from benchmark.env.state import Action
 from agents.processing import (DEFAULT_GLOBAL_CELL, DEFAULT_LOCAL_SIZE, ENERGY_SCALE, PackedView, process_packed,
                                quantize_maps, views_to_float)
@@ -68,16 +68,12 @@ def acting_copy(net: torch.nn.Module, precision: str) -> torch.nn.Module:
     return copy.deepcopy(net).to(torch.bfloat16).eval()
 
 
-def _params(net: torch.nn.Module) -> dict:
-    return net.param_dict() if isinstance(net, QNetwork) else dict(net.named_parameters())
-
-
 def sync_acting_copy(dst: torch.nn.Module, src: torch.nn.Module) -> None:
     """Copy (rounding to dst's dtype) src's current weights into dst, an `acting_copy` of it."""
     if dst is src:
         return
     with torch.no_grad():
-        torch._foreach_copy_(list(_params(dst).values()), list(_params(src).values()))
+        torch._foreach_copy_(list(params_of(dst).values()), list(params_of(src).values()))
 
 
 def pack_active(obs, variant: str, g: int = DEFAULT_GLOBAL_CELL, l: int = DEFAULT_LOCAL_SIZE,
@@ -142,13 +138,13 @@ def batched_q(net: torch.nn.Module, packed: Sequence[PackedView], energy: np.nda
         en = torch.zeros(kp, dtype=torch.float32)
         en[:k] = torch.from_numpy(energy)
         en = en.to(device)
-        dtype = next(iter(_params(net).values())).dtype  # an `acting_copy` holds bf16 weights under bf16
+        dtype = next(iter(params_of(net).values())).dtype  # an `acting_copy` holds bf16 weights under bf16
         if precision == "bf16" and dtype == torch.bfloat16:
             # the views rounded to bf16 as autocast would round them, then bf16 arithmetic throughout
             views = views_to_float(pairs, variant, g, energy_scale=energy_scale, dtype=dtype,
                                    channels_last=channels_last)
             if fused_available(views[0]):
-                return fused_q(net, [_params(net)], views, en)[0][:k].float().cpu()
+                return fused_q(net, [params_of(net)], views, en)[0][:k].float().cpu()
             return net(views, en)[:k].float().cpu()
         views = views_to_float(pairs, variant, g, energy_scale=energy_scale, channels_last=channels_last)
         with autocast(device, precision):
