@@ -114,8 +114,8 @@ class QNetwork(nn.Module):
         return self.head(torch.cat(feats, dim=1))
 
     def param_dict(self) -> dict[str, nn.Parameter]:
-        """``dict(self.named_parameters())``, built once (walking the modules costs ~0.2 ms per
-        collection step otherwise). The parameters stay the same objects through ``.to()``,
+        """``dict(self.named_parameters())``, built once instead of walking the modules on every
+        collection step. The parameters stay the same objects through ``.to()``,
         ``load_state_dict`` and ``copy.deepcopy``, so the dict stays valid."""
         if self._params is None:
             self._params = dict(self.named_parameters())
@@ -185,8 +185,8 @@ def fused_q(net: QNetwork, params: Sequence[dict[str, torch.Tensor]], branches: 
 
     The values of ``q_with_params`` for each (tests), with fewer passes over memory: oneDNN's fused
     convolution + ReLU and linear + ReLU, and the first convolution of each branch run once for all
-    networks with their filters stacked (a 6 -> 32 convolution costs about what 6 -> 16 does here),
-    the later ones as one grouped convolution. Needs ``fused_available(branches[0])``."""
+    networks with their filters stacked (one pass over the input), the later ones as one grouped
+    convolution. Needs ``fused_available(branches[0])``."""
     if not params:
         raise ValueError("fused_q needs the weights of at least one network")
     conv_pw = torch.ops.mkldnn._convolution_pointwise

@@ -138,17 +138,17 @@ def batched_q(net: torch.nn.Module, packed: Sequence[PackedView], energy: np.nda
         en = torch.zeros(kp, dtype=torch.float32)
         en[:k] = torch.from_numpy(energy)
         en = en.to(device)
-        dtype = next(iter(params_of(net).values())).dtype  # an `acting_copy` holds bf16 weights under bf16
-        if precision == "bf16" and dtype == torch.bfloat16:
-            # the views rounded to bf16 as autocast would round them, then bf16 arithmetic throughout
-            views = views_to_float(pairs, variant, g, energy_scale=energy_scale, dtype=dtype,
-                                   channels_last=channels_last)
-            if fused_available(views[0]):
-                return fused_q(net, [params_of(net)], views, en)[0][:k].float().cpu()
-            return net(views, en)[:k].float().cpu()
-        views = views_to_float(pairs, variant, g, energy_scale=energy_scale, channels_last=channels_last)
-        with autocast(device, precision):
-            q = net(views, en)
+        params = params_of(net)
+        # an `acting_copy` holds bf16 weights under bf16: views rounded to bf16 as autocast would
+        # round them, then bf16 arithmetic throughout; otherwise float32 views under autocast
+        bf16_weights = precision == "bf16" and next(iter(params.values())).dtype == torch.bfloat16
+        views = views_to_float(pairs, variant, g, energy_scale=energy_scale, channels_last=channels_last,
+                               dtype=torch.bfloat16 if bf16_weights else torch.float32)
+        if bf16_weights and fused_available(views[0]):
+            q = fused_q(net, [params], views, en)[0]
+        else:
+            with autocast(device, precision):
+                q = net(views, en)
         return q[:k].float().cpu()
 
 
