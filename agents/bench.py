@@ -3,14 +3,17 @@
 Figures (each the median of `args.repeats` timed repeats after a warm-up):
 
 * ``train_steps_per_s``: gradient steps per second of RTN-Explorer at batch 128 with the `cpu`
-  preset's numerics (bf16 weights cast once per step from fp32 masters, eager, channels-last,
-  fused Adam, 1 thread), through the trainer's own code path: uniform sampling from the packed
+  preset's numerics (bf16 copies of fp32 master weights, eager, channels-last, fused Adam, the
+  fused update, 1 thread), through the trainer's own code path: uniform sampling from the packed
   replay buffer, unpacking to bf16, both networks on s' in one fused pass, DDQN target, loss,
-  backward, Adam(amsgrad), soft update.
+  backward, Adam(amsgrad) + soft update + the next bf16 copies in one pass (``train_config``'s
+  ``fused_update`` says whether that pass ran: "on", or why not).
 * ``train_steps_per_s_by_mode``: the same for fp32/bf16 x eager/compiled (torch.compile of the whole
   step; not with ``--quick``, which measures the cpu preset's mode only, to stay fast), and
   ``compile_s_<precision>``: the first compiled call (compile time; inductor caches kernels on disk,
-  so a first-ever compile takes longer), and the preset's mode with 2 threads instead of 1.
+  so a first-ever compile takes longer), the preset's mode with 2 threads instead of 1, and
+  (``bf16_eager_unfused``) without the fused update: Adam, soft update and casts as separate
+  passes, the same run's comparison for that change.
 * ``train_steps_per_s_by_variant``: the cpu preset's mode for each of the four Table 2 networks
   (``none`` and ``centering`` are larger: 2.5 M and 12.5 M parameters), used to match the
   centering-only network's training budget by wall-clock and by ``sweep --dry-run``.
@@ -70,7 +73,8 @@ def train_speed(precision: str, compile: bool, steps: int = 100, repeats: int = 
         for _ in range(steps):
             t.gradient_step()
         rates.append(steps / (time.perf_counter() - t0))
-    return {"steps_per_s": statistics.median(rates), "best_steps_per_s": max(rates), "first_call_s": first}
+    return {"steps_per_s": statistics.median(rates), "best_steps_per_s": max(rates), "first_call_s": first,
+            "fused_update": t.fused_update_note}
 
 
 def collect_speed(steps: int = 200, repeats: int = 3, weights: str | None = None, threads: int | None = None) -> dict:
@@ -120,11 +124,12 @@ def section(args) -> dict:
         modes, steps = [(cpu.precision, cpu.compile)], 20
     else:
         modes, steps = [("fp32", False), ("bf16", False), ("fp32", True), ("bf16", True)], 100
-    by_mode = {}
+    by_mode, notes = {}, {}
     for precision, comp in modes:
         r = train_speed(precision, comp, steps=steps, repeats=repeats)
         key = f"{precision}_{'compiled' if comp else 'eager'}"
         by_mode[key] = r["steps_per_s"]
+        notes[key] = r["fused_update"]
         if comp:
             out[f"compile_s_{precision}"] = r["first_call_s"]
     if not quick:  # the preset's mode with the other thread count (2 vs 1 OpenMP threads)
@@ -132,6 +137,9 @@ def section(args) -> dict:
         r = train_speed(cpu.precision, cpu.compile, steps=steps, repeats=repeats, threads=other)
         by_mode[f"{main}_{other}_threads"] = r["steps_per_s"]
         torch.set_num_threads(cpu.threads)
+        if cpu.fused_update:
+            r = train_speed(cpu.precision, cpu.compile, steps=steps, repeats=repeats, fused_update=False)
+            by_mode[f"{main}_unfused"] = r["steps_per_s"]
     out["train_steps_per_s"] = by_mode[main]
     out["train_steps_per_s_by_mode"] = by_mode
     by_variant = {"global_local+centering": by_mode[main]}
@@ -142,7 +150,8 @@ def section(args) -> dict:
     out["train_steps_per_s_by_variant"] = by_variant
     out["train_config"] = {"variant": "global_local+centering", "batch_size": 128, "mode": main,
                            "channels_last": cpu.channels_last, "fused_adam": cpu.fused_adam,
-                           "threads": torch.get_num_threads(), "master_weights": "fp32"}
+                           "threads": torch.get_num_threads(), "master_weights": "fp32",
+                           "fused_update": notes[main]}
     c = collect_speed(steps=30 if quick else 200, repeats=repeats)
     out["collect_agent_transitions_per_s"] = c["transitions_per_s"]
     out["collect_config"] = {"num_envs": c["num_envs"], "precision": c["precision"],

@@ -121,6 +121,12 @@ class TrainConfig:
     """Store network weights and map batches in channels-last memory format (faster oneDNN convs)."""
     fused_adam: bool = True
     """Use the fused (single-kernel) Adam implementation (torch.optim.Adam(fused=True))."""
+    fused_update: bool = False
+    """bf16 on the CPU with fused_adam and amsgrad: after the backward pass, one C pass per weight tensor
+    does the Adam step, the soft target update and the next step's bf16 copies of both networks
+    (`agents.fused_update`), bit-identical to fused Adam + lerp + casts. Used only where a C compiler
+    exists and its self-check passes on this machine; otherwise the unfused update runs (the run's
+    config.json says which: environment.fused_update)."""
     threads: int = 0
     """torch.set_num_threads(threads) when > 0; 0 leaves torch's default."""
     inference_pad: int = 16
@@ -219,6 +225,7 @@ CPU = replace(
     compile=False,
     channels_last=True,
     fused_adam=True,
+    fused_update=True,
     threads=1,
     checkpoint_interval=10_000,
     log_interval=1_000,

@@ -55,7 +55,9 @@ from torch import nn
 
 from agents.checkpoint import (REPLAY_FORMAT, TRAIN_FORMAT, CheckpointError, check_same_network, checkpoint_paths,
                                latest_checkpoint, load_checkpoint, network_info, save_checkpoint, export_policy)
+from agents import fused_update
 from agents.config import TrainConfig, config_from_dict
+from agents.fused_update import FusedUpdate
 from agents.network import QNetwork, cast_params, count_parameters, fused_available, fused_q, q_with_params
 from agents.policy import (LAND, RTNPolicy, acting_copy, batched_q, landing_available, mask_unavailable,
                            pack_active, resolve_device, sample_actions, softmax_policy, sync_acting_copy,
@@ -295,6 +297,17 @@ class Trainer:
         self.recorder = None          # benchmark.recording.Recorder when cfg.record_every > 0
         # oneDNN's fused kernels for the two forwards on s' (CPU; not inside torch.compile, which fuses itself)
         self._fused = not cfg.compile and fused_available(torch.empty(0, device=self.device))
+        # Adam + soft update + bf16 copies in one pass after the backward (agents/fused_update.py)
+        self._update: FusedUpdate | None = None
+        self.fused_update_note = "off"
+        if cfg.fused_update:
+            if not (self._fused and cfg.precision == "bf16" and cfg.fused_adam and cfg.amsgrad):
+                self.fused_update_note = "not applicable (needs bf16, eager, CPU, fused_adam, amsgrad)"
+            elif not fused_update.verified():
+                self.fused_update_note = f"unavailable: {fused_update.unavailable_reason()}"
+            else:
+                self._update = FusedUpdate(self.online, self.target, self.optimizer)
+                self.fused_update_note = "on"
         self._step_fn = (torch.compile(self._gradient_step, mode=cfg.compile_mode, dynamic=False)
                          if cfg.compile else self._gradient_step)
 
@@ -395,11 +408,16 @@ class Trainer:
                            channels_last=cfg.channels_last)
         s2 = views_to_float(next_views, cfg.variant, cfg.global_cell, energy_scale=self.energy_scale, dtype=dtype,
                             channels_last=cfg.channels_last)
-        # bf16: the weights cast once per step (the online cast is differentiable: its gradient reaches
-        # the fp32 master weights), i.e. what bf16 autocast computes, without its per-forward casts
-        online = cast_params(self.online, dtype) if bf16 else self.online.param_dict()
+        if self._update is not None:  # bf16 copies the last fused update wrote; gradients land on them
+            online, target = self._update.weights()
+        else:
+            # bf16: the weights cast once per step (the online cast is differentiable: its gradient
+            # reaches the fp32 master weights), i.e. what bf16 autocast computes, without its
+            # per-forward casts
+            online = cast_params(self.online, dtype) if bf16 else self.online.param_dict()
+            with torch.no_grad():
+                target = cast_params(self.target, dtype) if bf16 else self.target.param_dict()
         with torch.no_grad():
-            target = cast_params(self.target, dtype) if bf16 else self.target.param_dict()
             online_now = {n: p.detach() for n, p in online.items()}
             if self._fused:  # both networks on s' in one pass of fused oneDNN kernels
                 q_next_online, q_next_target = fused_q(self.online, [online_now, target], s2, next_energy)
@@ -412,8 +430,11 @@ class Trainer:
         loss, q_taken = td_loss(q, action, y)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        self.optimizer.step()
-        soft_update_(self.target, self.online, cfg.tau)
+        if self._update is not None:
+            self._update.step(cfg.tau)  # the same Adam step and soft update, and the next bf16 copies
+        else:
+            self.optimizer.step()
+            soft_update_(self.target, self.online, cfg.tau)
         return loss.detach(), q_taken.detach().mean()
 
     def gradient_step(self) -> None:
@@ -674,6 +695,7 @@ class RunFolder:
             "energy_scale": trainer.energy_scale,
             "environment": {"python": platform.python_version(), "torch": str(torch.__version__), "numpy": str(np.__version__),
                             "device": str(trainer.device), "torch_threads": torch.get_num_threads(),
+                            "fused_update": trainer.fused_update_note,
                             "platform": platform.platform(), "processor": platform.processor()},
             "step_definitions": {
                 "env_step": "one synchronous step of one environment (all its active UAVs act)",

@@ -101,20 +101,26 @@ def _reference_gradient_step(t, b):
     return loss.detach()
 
 
-@pytest.mark.parametrize("precision,channels_last", [("bf16", True), ("bf16", False), ("fp32", True)])
-def test_gradient_step_is_the_reference_ddqn_step(precision, channels_last):
-    """The trainer's step (weights cast once, oneDNN's fused forwards of both networks on s') ends
-    with the parameters of the plain autocast step on the modules: bit for bit in bf16, to float32
-    rounding in fp32 (oneDNN's fp32 kernels round differently)."""
+@pytest.mark.parametrize("precision,channels_last,fused_update", [
+    ("bf16", True, True), ("bf16", False, True), ("bf16", True, False), ("bf16", False, False), ("fp32", True, False)])
+def test_gradient_step_is_the_reference_ddqn_step(precision, channels_last, fused_update):
+    """The trainer's step (weights cast once or kept as bf16 copies by the fused update, oneDNN's
+    fused forwards of both networks on s', Adam + soft update + casts in one pass) ends with the
+    parameters and optimizer state of the plain autocast step on the modules: bit for bit in bf16,
+    to float32 rounding in fp32 (oneDNN's fp32 kernels round differently)."""
+    from agents import fused_update as fu
     from agents.trainer import Trainer
 
+    if fused_update and not fu.verified():
+        pytest.skip(f"no fused update here: {fu.unavailable_reason()}")
     cfg = make_config("smoke", world="tight", precision=precision, channels_last=channels_last,
-                      fused_adam=True, buffer_size=400, batch_size=16)
+                      fused_adam=True, fused_update=fused_update, buffer_size=400, batch_size=16)
     fast, ref = Trainer(cfg, None, progress=False), Trainer(cfg, None, progress=False)
+    assert (fast._update is not None) == fused_update
     for t in (fast, ref):
         while len(t.buffer) < t.prefill_target:
             t.collect_step(random_actions=True)
-    for _ in range(3):
+    for _ in range(4):
         b = fast.buffer.sample(cfg.batch_size)
         loss_fast, _ = fast._step_fn(b.views, b.energy, b.action, b.reward, b.done, b.next_views, b.next_energy,
                                      b.next_land_ok)
@@ -126,6 +132,10 @@ def test_gradient_step_is_the_reference_ddqn_step(precision, channels_last):
                 assert torch.equal(p, q), (net, name)
             else:
                 torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-7)
+    if precision == "bf16":
+        for p, q in zip(fast.online.parameters(), ref.online.parameters()):
+            for k, v in ref.optimizer.state[q].items():
+                assert torch.equal(fast.optimizer.state[p][k], v), k
 
 
 def test_paper_preset_is_spec_section_10():
