@@ -1,19 +1,20 @@
 """Section "train" of `python -m benchmark bench`: speed of the DDQN trainer on this machine.
 
-Figures (each the median of `args.repeats` timed repeats after a warm-up):
+Figures (each the median of `args.repeats` timed repeats after a warm-up, unless said otherwise):
 
 * ``train_steps_per_s``: gradient steps per second of RTN-Explorer at batch 128 with the `cpu`
   preset's numerics (bf16 copies of fp32 master weights, eager, channels-last, fused Adam, the
   fused update, 1 thread), through the trainer's own code path: uniform sampling from the packed
   replay buffer, unpacking to bf16, both networks on s' in one fused pass, DDQN target, loss,
-  backward, Adam(amsgrad) + soft update + the next bf16 copies in one pass (``train_config``'s
-  ``fused_update`` says whether that pass ran: "on", or why not).
-* ``train_steps_per_s_by_mode``: the same for fp32/bf16 x eager/compiled (torch.compile of the whole
-  step; not with ``--quick``, which measures the cpu preset's mode only, to stay fast), and
-  ``compile_s_<precision>``: the first compiled call (compile time; inductor caches kernels on disk,
-  so a first-ever compile takes longer), the preset's mode with 2 threads instead of 1, and
-  (``bf16_eager_unfused``) without the fused update: Adam, soft update and casts as separate
-  passes, the same run's comparison for that change.
+  backward, Adam(amsgrad) + soft update + the next bf16 copies in one C pass
+  (``train_config.fused_update`` says whether it ran: "on", or why not). The median of 5 rounds
+  (or ``--repeats``) of 50 steps, interleaved with the rounds of ``bf16_eager_without_fused_update``
+  (the same step with torch's fused Adam, lerp and casts) and ``fp32_eager``, so that the host's
+  drift reaches all three alike (``train_steps_per_s_runs`` lists every round).
+* ``train_steps_per_s_by_mode``: those three, fp32/bf16 compiled (torch.compile of the whole step)
+  with ``compile_s_<precision>``, the first compiled call (compile time; inductor caches kernels on
+  disk, so a first-ever compile takes longer), and the preset's mode with 2 threads instead of 1.
+  ``--quick`` measures the preset's mode with and without the fused update only.
 * ``train_steps_per_s_by_variant``: the cpu preset's mode for each of the four Table 2 networks
   (``none`` and ``centering`` are larger: 2.5 M and 12.5 M parameters), used to match the
   centering-only network's training budget by wall-clock and by ``sweep --dry-run``.
@@ -77,6 +78,29 @@ def train_speed(precision: str, compile: bool, steps: int = 100, repeats: int = 
             "fused_update": t.fused_update_note}
 
 
+def interleaved_train_speeds(modes: dict[str, dict], steps: int = 50, rounds: int = 5) -> dict[str, dict]:
+    """`train_speed` for several eager modes at once: one trainer per mode (`modes`: name ->
+    `TrainConfig` overrides of the cpu preset), then `rounds` rounds that time `steps` gradient
+    steps of each in turn, so that the host's drift (this machine is shared) reaches every mode
+    alike. Returns name -> {"steps_per_s": median over rounds, "runs": [...], "fused_update": ...}."""
+    trainers = {}
+    for name, overrides in modes.items():
+        cfg = replace(make_config("cpu"), batch_size=128, buffer_size=4_000, prefill_fraction=0.5,
+                      **{"compile": False, **overrides})
+        trainers[name] = _trainer(cfg)
+        for _ in range(10):
+            trainers[name].gradient_step()
+    runs: dict[str, list[float]] = {name: [] for name in modes}
+    for _ in range(rounds):
+        for name, t in trainers.items():
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                t.gradient_step()
+            runs[name].append(steps / (time.perf_counter() - t0))
+    return {name: {"steps_per_s": statistics.median(r), "runs": r, "fused_update": trainers[name].fused_update_note}
+            for name, r in runs.items()}
+
+
 def collect_speed(steps: int = 200, repeats: int = 3, weights: str | None = None, threads: int | None = None) -> dict:
     """Transitions per second of the cpu preset's behaviour-policy collection step.
 
@@ -120,26 +144,28 @@ def section(args) -> dict:
     out = {"replay_bytes_per_transition": bytes_per_transition("global_local+centering", land_ok=cpu.action_mask)}
     out["replay_mb_for_50k"] = out["replay_bytes_per_transition"] * 50_000 / 1e6
     main = f"{cpu.precision}_{'compiled' if cpu.compile else 'eager'}"  # the cpu preset's mode
-    if quick:
-        modes, steps = [(cpu.precision, cpu.compile)], 20
-    else:
-        modes, steps = [("fp32", False), ("bf16", False), ("fp32", True), ("bf16", True)], 100
-    by_mode, notes = {}, {}
-    for precision, comp in modes:
-        r = train_speed(precision, comp, steps=steps, repeats=repeats)
-        key = f"{precision}_{'compiled' if comp else 'eager'}"
-        by_mode[key] = r["steps_per_s"]
-        notes[key] = r["fused_update"]
-        if comp:
+    # the eager modes interleaved (their figures compare within the run): the preset's, the preset's
+    # without the fused update, and fp32; then the compiled modes and 2 threads, one after another
+    eager = {main: {"compile": cpu.compile}}
+    if cpu.fused_update:
+        eager[f"{main}_without_fused_update"] = {"fused_update": False}
+    steps = 20 if quick else 100
+    if not quick:
+        eager["fp32_eager"] = {"precision": "fp32"}
+    rounds = 2 if quick else max(5, repeats)
+    inter = interleaved_train_speeds(eager, steps=10 if quick else 50, rounds=rounds)
+    by_mode = {name: r["steps_per_s"] for name, r in inter.items()}
+    out["train_steps_per_s_runs"] = {name: r["runs"] for name, r in inter.items()}
+    notes = {name: r["fused_update"] for name, r in inter.items()}
+    if not quick:
+        for precision in ("fp32", "bf16"):
+            r = train_speed(precision, True, steps=steps, repeats=repeats)
+            by_mode[f"{precision}_compiled"] = r["steps_per_s"]
             out[f"compile_s_{precision}"] = r["first_call_s"]
-    if not quick:  # the preset's mode with the other thread count (2 vs 1 OpenMP threads)
-        other = 2 if cpu.threads == 1 else 1
+        other = 2 if cpu.threads == 1 else 1  # the preset's mode with the other thread count
         r = train_speed(cpu.precision, cpu.compile, steps=steps, repeats=repeats, threads=other)
         by_mode[f"{main}_{other}_threads"] = r["steps_per_s"]
         torch.set_num_threads(cpu.threads)
-        if cpu.fused_update:
-            r = train_speed(cpu.precision, cpu.compile, steps=steps, repeats=repeats, fused_update=False)
-            by_mode[f"{main}_unfused"] = r["steps_per_s"]
     out["train_steps_per_s"] = by_mode[main]
     out["train_steps_per_s_by_mode"] = by_mode
     by_variant = {"global_local+centering": by_mode[main]}

@@ -122,11 +122,11 @@ class TrainConfig:
     fused_adam: bool = True
     """Use the fused (single-kernel) Adam implementation (torch.optim.Adam(fused=True))."""
     fused_update: bool = False
-    """bf16 on the CPU with fused_adam and amsgrad: after the backward pass, one C pass per weight tensor
-    does the Adam step, the soft target update and the next step's bf16 copies of both networks
-    (`agents.fused_update`), bit-identical to fused Adam + lerp + casts. Used only where a C compiler
-    exists and its self-check passes on this machine; otherwise the unfused update runs (the run's
-    config.json says which: environment.fused_update)."""
+    """bf16, eager, on the CPU (with fused_adam and amsgrad): after the backward pass, one C pass per
+    weight tensor does the Adam step, the soft target update and the next step's bf16 copies of both
+    networks (`agents.fused_update`), bit-identical to fused Adam + lerp + casts; collection then
+    acts with that bf16 copy. Used only where a C compiler exists and the loop's self-check passes
+    on this machine; otherwise the torch path runs (config.json says which: environment.fused_update)."""
     threads: int = 0
     """torch.set_num_threads(threads) when > 0; 0 leaves torch's default."""
     inference_pad: int = 16

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from agents.checkpoint import CheckpointError, check_same_network, load_policy_weights, network_info
-from agents.network import QNetwork, fused_available, fused_q, params_of
+from agents.network import QNetwork, fused_available, fused_q, params_of, q_with_params
 from benchmark.env.state import Action
 from agents.processing import (DEFAULT_GLOBAL_CELL, DEFAULT_LOCAL_SIZE, ENERGY_SCALE, PackedView, process_packed,
                                quantize_maps, views_to_float)
@@ -115,11 +115,12 @@ def mask_unavailable(q: torch.Tensor, land_ok: torch.Tensor | None) -> torch.Ten
 def batched_q(net: torch.nn.Module, packed: Sequence[PackedView], energy: np.ndarray, variant: str, *,
               g: int = DEFAULT_GLOBAL_CELL, energy_scale: int = ENERGY_SCALE, device: torch.device | None = None,
               precision: str = "fp32", channels_last: bool = False, pad: int = 32,
-              max_rows: int | None = None) -> torch.Tensor:
+              max_rows: int | None = None, params: dict[str, torch.Tensor] | None = None) -> torch.Tensor:
     """Q-values float32 [k, A] on the CPU of k packed observations, in one forward pass.
 
     The batch is padded with zero rows to a multiple of `pad`, capped at `max_rows` (the number of
-    UAV slots, so a single environment is padded to 6 rows, not 32)."""
+    UAV slots, so a single environment is padded to 6 rows, not 32). params: weights to act with
+    instead of net's own (same names; e.g. the trainer's bf16 copy from `agents.fused_update`)."""
     device = device or next(net.parameters()).device
     k = len(energy)
     if k == 0:
@@ -138,7 +139,8 @@ def batched_q(net: torch.nn.Module, packed: Sequence[PackedView], energy: np.nda
         en = torch.zeros(kp, dtype=torch.float32)
         en[:k] = torch.from_numpy(energy)
         en = en.to(device)
-        params = params_of(net)
+        given = params is not None
+        params = params if given else params_of(net)
         # an `acting_copy` holds bf16 weights under bf16: views rounded to bf16 as autocast would
         # round them, then bf16 arithmetic throughout; otherwise float32 views under autocast
         bf16_weights = precision == "bf16" and next(iter(params.values())).dtype == torch.bfloat16
@@ -146,6 +148,9 @@ def batched_q(net: torch.nn.Module, packed: Sequence[PackedView], energy: np.nda
                                dtype=torch.bfloat16 if bf16_weights else torch.float32)
         if bf16_weights and fused_available(views[0]):
             q = fused_q(net, [params], views, en)[0]
+        elif given:
+            with autocast(device, precision):
+                q = q_with_params(net, params, views, en)
         else:
             with autocast(device, precision):
                 q = net(views, en)

@@ -334,11 +334,15 @@ class Trainer:
                 avail[:, LAND] = land_ok
                 actions = sample_actions(avail / avail.sum(1, keepdims=True), self.policy_rng)
         else:  # Eq. 28: soft-max over Q / beta, one batched forward for all active UAVs
-            sync_acting_copy(self._acting, self.online)
+            if self._update is not None:  # its bf16 copy of the online weights is current: no copy
+                weights = self._update.weights()[0]
+            else:
+                sync_acting_copy(self._acting, self.online)
+                weights = None
             q = batched_q(self._acting, packed, energy, cfg.variant, g=cfg.global_cell,
                           energy_scale=self.energy_scale, device=self.device,
                           precision=cfg.precision, channels_last=cfg.channels_last, pad=cfg.inference_pad,
-                          max_rows=cfg.num_envs * self.num_uavs)
+                          max_rows=cfg.num_envs * self.num_uavs, params=weights)
             if land_ok is not None:
                 q = mask_unavailable(q, torch.from_numpy(land_ok))
             actions = sample_actions(softmax_policy(q, cfg.temperature), self.policy_rng)

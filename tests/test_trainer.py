@@ -6,6 +6,7 @@ import json
 import math
 import os
 import signal
+import statistics
 import subprocess
 import sys
 import time
@@ -136,6 +137,35 @@ def test_gradient_step_is_the_reference_ddqn_step(precision, channels_last, fuse
         for p, q in zip(fast.online.parameters(), ref.online.parameters()):
             for k, v in ref.optimizer.state[q].items():
                 assert torch.equal(fast.optimizer.state[p][k], v), k
+
+
+def test_fused_update_changes_nothing_but_speed():
+    """A bf16 run with the fused update (its bf16 copy also acts in collection) takes the same
+    actions, stores the same transitions and ends with the same parameters as one without."""
+    from agents import fused_update as fu
+    from agents.trainer import Trainer
+
+    if not fu.verified():
+        pytest.skip(f"no fused update here: {fu.unavailable_reason()}")
+    runs = []
+    for on in (True, False):
+        cfg = make_config("smoke", world="tight", precision="bf16", channels_last=True, fused_adam=True,
+                          fused_update=on, buffer_size=400, batch_size=16)
+        t = Trainer(cfg, None, progress=False)
+        assert (t._update is not None) == on
+        while len(t.buffer) < t.prefill_target:
+            t.collect_step(random_actions=True)
+        for _ in range(6):  # behaviour-policy collection between gradient steps
+            t.collect_step()
+            for _ in range(3):
+                t.gradient_step()
+        runs.append(t)
+    a, b = runs
+    assert a.transitions == b.transitions and len(a.buffer) == len(b.buffer)
+    assert torch.equal(a.buffer.action, b.buffer.action) and torch.equal(a.buffer.reward, b.buffer.reward)
+    for net in ("online", "target"):
+        for p, q in zip(getattr(a, net).parameters(), getattr(b, net).parameters()):
+            assert torch.equal(p, q), net
 
 
 def test_paper_preset_is_spec_section_10():
@@ -428,6 +458,11 @@ def test_bench_train_section_quick():
     assert all(v > 0 for v in out["train_steps_per_s_by_variant"].values())
     assert out["train_steps_per_s"] > 0 and out["collect_agent_transitions_per_s"] > 0
     assert 0 < out["collect_config"]["active_uavs_per_env"] <= 6
+    # the preset's mode and the same without the fused update, in interleaved rounds
+    runs = out["train_steps_per_s_runs"]
+    assert set(runs) == {"bf16_eager", "bf16_eager_without_fused_update"} and all(len(r) == 2 for r in runs.values())
+    assert out["train_steps_per_s"] == statistics.median(runs["bf16_eager"])
+    assert out["train_config"]["fused_update"] == "on" or out["train_config"]["fused_update"].startswith("unavailable")
     if RTN_CHECKPOINT.is_file():
         assert out["collect_agent_transitions_per_s_trained"] > 0
         assert 0 < out["collect_config_trained"]["active_uavs_per_env"] <= 6
