@@ -264,12 +264,14 @@ def runs(tmp_path_factory):
     """A smoke run to the end, and the same run SIGKILLed after its first checkpoint, both started
     together (the smoke preset uses one thread each), then the killed one resumed. The reference run
     also records every 2nd training episode, so the parameter comparison shows recording changes
-    nothing of the training."""
+    nothing of the training. Both use the `cpu` preset's numerics (bf16, channels-last, the fused
+    update, whose bf16 weight copies are rebuilt from the checkpoint on resume)."""
     base = tmp_path_factory.mktemp("runs")
     ref, killed = base / "ref", base / "killed"
-    p_ref = subprocess.Popen(_cmd(*SMOKE_ARGS, "--record-every", "2", "--out", str(ref)), cwd=ROOT, env=_env(),
-                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-    p_kill = subprocess.Popen(_cmd(*SMOKE_ARGS, "--out", str(killed)), cwd=ROOT, env=_env(),
+    fast = ["--set", "precision=bf16", "--set", "channels_last=true", "--set", "fused_update=true"]
+    p_ref = subprocess.Popen(_cmd(*SMOKE_ARGS, *fast, "--record-every", "2", "--out", str(ref)), cwd=ROOT,
+                             env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    p_kill = subprocess.Popen(_cmd(*SMOKE_ARGS, *fast, "--out", str(killed)), cwd=ROOT, env=_env(),
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     first = killed / "checkpoints" / "ckpt_000000100.pt"
     deadline = time.monotonic() + 120
@@ -302,6 +304,8 @@ def test_smoke_run_writes_every_run_folder_file(runs):
     assert list((ref / "checkpoints").glob("replay_*.pt")), "the newest replay file is kept"
     cfg = json.loads((ref / "config.json").read_text())
     assert cfg["train"]["preset"] == "smoke" and cfg["train"]["world"] == "tight"
+    from agents import fused_update as fu
+    assert cfg["environment"]["fused_update"] == ("on" if fu.verified() else f"unavailable: {fu.unavailable_reason()}")
     assert cfg["network"]["trainable_parameters"] == 1_175_302
     assert "--preset smoke" in (ref / "command.txt").read_text()
     git = json.loads((ref / "git.json").read_text())
