@@ -85,8 +85,8 @@ def interleaved_train_speeds(modes: dict[str, dict], steps: int = 50, rounds: in
     alike. Returns name -> {"steps_per_s": median over rounds, "runs": [...], "fused_update": ...}."""
     trainers = {}
     for name, overrides in modes.items():
-        cfg = replace(make_config("cpu"), batch_size=128, buffer_size=4_000, prefill_fraction=0.5,
-                      **{"compile": False, **overrides})
+        cfg = replace(make_config("cpu"), **{"batch_size": 128, "buffer_size": 4_000, "prefill_fraction": 0.5,
+                                             "compile": False, **overrides})
         trainers[name] = _trainer(cfg)
         for _ in range(10):
             trainers[name].gradient_step()
