@@ -57,7 +57,6 @@ from agents.checkpoint import (REPLAY_FORMAT, TRAIN_FORMAT, CheckpointError, che
                                latest_checkpoint, load_checkpoint, network_info, save_checkpoint, export_policy)
 from agents import fused_update
 from agents.config import TrainConfig, config_from_dict
-from agents.fused_update import FusedUpdate
 from agents.network import QNetwork, cast_params, count_parameters, fused_available, fused_q, q_with_params
 from agents.policy import (LAND, RTNPolicy, acting_copy, batched_q, landing_available, mask_unavailable,
                            pack_active, resolve_device, sample_actions, softmax_policy, sync_acting_copy,
@@ -298,7 +297,7 @@ class Trainer:
         # oneDNN's fused kernels for the two forwards on s' (CPU; not inside torch.compile, which fuses itself)
         self._fused = not cfg.compile and fused_available(torch.empty(0, device=self.device))
         # Adam + soft update + bf16 copies in one pass after the backward (agents/fused_update.py)
-        self._update: FusedUpdate | None = None
+        self._update: fused_update.FusedUpdate | None = None
         self.fused_update_note = "off"
         if cfg.fused_update:
             if not (self._fused and cfg.precision == "bf16" and cfg.fused_adam and cfg.amsgrad):
@@ -306,7 +305,7 @@ class Trainer:
             elif not fused_update.verified():
                 self.fused_update_note = f"unavailable: {fused_update.unavailable_reason()}"
             else:
-                self._update = FusedUpdate(self.online, self.target, self.optimizer)
+                self._update = fused_update.FusedUpdate(self.online, self.target, self.optimizer)
                 self.fused_update_note = "on"
         self._step_fn = (torch.compile(self._gradient_step, mode=cfg.compile_mode, dynamic=False)
                          if cfg.compile else self._gradient_step)
