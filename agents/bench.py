@@ -52,6 +52,20 @@ def _trainer(cfg):
     return t
 
 
+def _speed_trainer(**overrides):
+    """A trainer of RTN-Explorer with the `cpu` preset's settings at batch 128 and `overrides`, its
+    small (4,000-slot) buffer half filled, for timing gradient steps."""
+    return _trainer(replace(make_config("cpu"), **{"batch_size": 128, "buffer_size": 4_000, "prefill_fraction": 0.5,
+                                                  **overrides}))
+
+
+def _steps_per_s(t, steps: int) -> float:
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        t.gradient_step()
+    return steps / (time.perf_counter() - t0)
+
+
 def train_speed(precision: str, compile: bool, steps: int = 100, repeats: int = 3, batch_size: int = 128,
                 **overrides) -> dict:
     """Gradient steps per second of RTN-Explorer (the trainer's gradient_step) in one numeric mode,
@@ -60,22 +74,11 @@ def train_speed(precision: str, compile: bool, steps: int = 100, repeats: int = 
 
     if compile:
         torch._dynamo.reset()  # one compiled trainer at a time (a second instance would recompile)
-    cfg = replace(make_config("cpu"), precision=precision, compile=compile, batch_size=batch_size,
-                  buffer_size=4_000, prefill_fraction=0.5, **overrides)
-    t = _trainer(cfg)
-    t0 = time.perf_counter()
-    t.gradient_step()  # the compile happens here
-    first = time.perf_counter() - t0
-    for _ in range(10):
-        t.gradient_step()
-    rates = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            t.gradient_step()
-        rates.append(steps / (time.perf_counter() - t0))
-    return {"steps_per_s": statistics.median(rates), "best_steps_per_s": max(rates), "first_call_s": first,
-            "fused_update": t.fused_update_note}
+    t = _speed_trainer(precision=precision, compile=compile, batch_size=batch_size, **overrides)
+    first = 1 / _steps_per_s(t, 1)  # the compile happens here
+    _steps_per_s(t, 10)
+    rates = [_steps_per_s(t, steps) for _ in range(repeats)]
+    return {"steps_per_s": statistics.median(rates), "best_steps_per_s": max(rates), "first_call_s": first}
 
 
 def interleaved_train_speeds(modes: dict[str, dict], steps: int = 50, rounds: int = 5) -> dict[str, dict]:
@@ -85,18 +88,12 @@ def interleaved_train_speeds(modes: dict[str, dict], steps: int = 50, rounds: in
     alike. Returns name -> {"steps_per_s": median over rounds, "runs": [...], "fused_update": ...}."""
     trainers = {}
     for name, overrides in modes.items():
-        cfg = replace(make_config("cpu"), **{"batch_size": 128, "buffer_size": 4_000, "prefill_fraction": 0.5,
-                                             "compile": False, **overrides})
-        trainers[name] = _trainer(cfg)
-        for _ in range(10):
-            trainers[name].gradient_step()
+        trainers[name] = _speed_trainer(**{"compile": False, **overrides})
+        _steps_per_s(trainers[name], 10)  # warm-up
     runs: dict[str, list[float]] = {name: [] for name in modes}
     for _ in range(rounds):
         for name, t in trainers.items():
-            t0 = time.perf_counter()
-            for _ in range(steps):
-                t.gradient_step()
-            runs[name].append(steps / (time.perf_counter() - t0))
+            runs[name].append(_steps_per_s(t, steps))
     return {name: {"steps_per_s": statistics.median(r), "runs": r, "fused_update": trainers[name].fused_update_note}
             for name, r in runs.items()}
 
@@ -156,7 +153,6 @@ def section(args) -> dict:
     inter = interleaved_train_speeds(eager, steps=10 if quick else 50, rounds=rounds)
     by_mode = {name: r["steps_per_s"] for name, r in inter.items()}
     out["train_steps_per_s_runs"] = {name: r["runs"] for name, r in inter.items()}
-    notes = {name: r["fused_update"] for name, r in inter.items()}
     if not quick:
         for precision in ("fp32", "bf16"):
             r = train_speed(precision, True, steps=steps, repeats=repeats)
@@ -177,7 +173,7 @@ def section(args) -> dict:
     out["train_config"] = {"variant": "global_local+centering", "batch_size": 128, "mode": main,
                            "channels_last": cpu.channels_last, "fused_adam": cpu.fused_adam,
                            "threads": torch.get_num_threads(), "master_weights": "fp32",
-                           "fused_update": notes[main]}
+                           "fused_update": inter[main]["fused_update"]}
     c = collect_speed(steps=30 if quick else 200, repeats=repeats)
     out["collect_agent_transitions_per_s"] = c["transitions_per_s"]
     out["collect_config"] = {"num_envs": c["num_envs"], "precision": c["precision"],

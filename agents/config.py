@@ -233,9 +233,9 @@ CPU = replace(
     eval_interval=25_000,
     stats_window=100,
 )
-"""`cpu`: the recipe for about 1.5 hours on this 2-core CPU (about 1.3-1.5 h with 1 thread at 38-44
-gradient steps/s; under 1 h with ``--threads 2`` at 65-68/s when nobody else uses the machine;
-session 9's bench). Differences
+"""`cpu`: the recipe for about 1.5 hours on this 2-core CPU (about 1.4-1.6 h with 1 thread at 38-42
+gradient steps/s; under 1.1 h with ``--threads 2`` at 54-68/s when nobody else uses the machine;
+session 9's bench runs in results/bench/). Differences
 from `paper`, every one of them:
 
 * total_gradient_steps 200,000 instead of 3,000,000 (15x fewer: what ~1.5 h buys);

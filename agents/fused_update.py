@@ -181,7 +181,7 @@ def verified() -> bool:
             fu = FusedUpdate(online, target, torch.optim.Adam(online.parameters(), lr=1e-3, amsgrad=True, fused=True))
             ok = True
             for _ in range(8):
-                on16, _t16 = fu.weights()
+                on16 = fu.weights()[0]
                 for (n, p), w16 in zip(ref.named_parameters(), on16.values()):
                     scale = 10.0 ** torch.randint(-7, 1, p.shape, generator=gen).float()
                     g = (torch.randn(p.shape, generator=gen) * scale).to(torch.bfloat16)
@@ -197,8 +197,7 @@ def verified() -> bool:
                                                 target.parameters(), on16.values(), t16.values()):
                     ok &= torch.equal(p, q) and torch.equal(a, b) and torch.equal(w16, q.detach().to(torch.bfloat16)) \
                         and torch.equal(x16, b.to(torch.bfloat16)) \
-                        and torch.equal(ref_opt.state[p]["max_exp_avg_sq"], fu.optimizer.state[q]["max_exp_avg_sq"]) \
-                        and torch.equal(ref_opt.state[p]["exp_avg_sq"], fu.optimizer.state[q]["exp_avg_sq"])
+                        and all(torch.equal(v, fu.optimizer.state[q][k]) for k, v in ref_opt.state[p].items())
             _verified = bool(ok)
             if not ok:
                 _error = "the C loop is not bit-identical to this torch build's fused Adam + lerp here"
@@ -302,9 +301,7 @@ class FusedUpdate:
             if g is None:
                 raise RuntimeError(f"no gradient on {self.names[j]!r}: call backward() before step()")
             if g.stride() != p.stride():  # autograd keeps the weight's layout; be safe if it did not
-                g = g.contiguous(memory_format=torch.channels_last if p.dim() == 4 and not p.is_contiguous()
-                                 else torch.contiguous_format)
-                w16.grad = g
+                g = w16.grad = torch.empty_like(w16).copy_(g)
             s = float(st["step"].item())
             bc1, bc2 = 1 - b1 ** s, 1 - b2 ** s
             per[j, 0] = -(lr / bc1)

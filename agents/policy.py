@@ -139,8 +139,7 @@ def batched_q(net: torch.nn.Module, packed: Sequence[PackedView], energy: np.nda
         en = torch.zeros(kp, dtype=torch.float32)
         en[:k] = torch.from_numpy(energy)
         en = en.to(device)
-        given = params is not None
-        params = params if given else params_of(net)
+        params = params if params is not None else params_of(net)
         # an `acting_copy` holds bf16 weights under bf16: views rounded to bf16 as autocast would
         # round them, then bf16 arithmetic throughout; otherwise float32 views under autocast
         bf16_weights = precision == "bf16" and next(iter(params.values())).dtype == torch.bfloat16
@@ -148,12 +147,9 @@ def batched_q(net: torch.nn.Module, packed: Sequence[PackedView], energy: np.nda
                                dtype=torch.bfloat16 if bf16_weights else torch.float32)
         if bf16_weights and fused_available(views[0]):
             q = fused_q(net, [params], views, en)[0]
-        elif given:
+        else:  # q_with_params with net's own weights is net's forward (tests)
             with autocast(device, precision):
                 q = q_with_params(net, params, views, en)
-        else:
-            with autocast(device, precision):
-                q = net(views, en)
         return q[:k].float().cpu()
 
 
