@@ -12,24 +12,18 @@ The result is bit-identical to ``torch.optim.Adam(amsgrad=True, fused=True).step
 (tests/test_fused_update.py): the loop repeats torch's CPU kernels' float32 operations in their
 order, with the fused multiply-adds their build uses (including the scalar tail of the last
 ``numel % 16`` elements of each tensor), and bf16 round-to-nearest-even. It is compiled once per
-machine with the system C compiler (``$CC``, else ``cc``) and cached under
-``$RTN_EXPLORER_CACHE`` (default ``~/.cache/rtn-explorer``); without a compiler, `available()`
-is False and the trainer keeps the unfused path.
+machine by `agents.native`; without a C compiler, `available()` is False and the trainer keeps the
+unfused path.
 """
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import math
-import os
-import shutil
-import subprocess
-import tempfile
-from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 import torch
+
+from agents import native
 
 __all__ = ["available", "unavailable_reason", "verified", "FusedUpdate", "C_SOURCE"]
 
@@ -82,56 +76,21 @@ void rtn_adam_soft_update(int64_t k, const int64_t* numel, void* const* ptrs, co
 }
 """
 
-_FLAGS = ["-O3", "-march=native", "-mprefer-vector-width=512", "-fno-math-errno", "-ffp-contract=off",
-          "-shared", "-fPIC"]
-
 _lib: ctypes.CDLL | None = None
 _error: str | None = None
 
 
-def _cpu_id() -> str:
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return os.uname().machine
-    for line in text.splitlines():
-        if line.startswith(("flags", "Features")):
-            return line
-    return os.uname().machine
-
-
 def _load() -> ctypes.CDLL | None:
-    """Compile (once per source, flags, compiler and CPU) and load the C loop; None if impossible."""
+    """Build (once per machine, see `agents.native`) and load the C loop; None if impossible."""
     global _lib, _error
-    if _lib is not None or _error is not None:
-        return _lib
-    try:
-        cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
-        if not cc:
-            raise RuntimeError("no C compiler found ($CC, cc, gcc)")
-        version = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30).stdout
-        key = hashlib.sha256("\n".join([C_SOURCE, " ".join(_FLAGS), version, _cpu_id()]).encode()).hexdigest()[:16]
-        cache = Path(os.environ.get("RTN_EXPLORER_CACHE") or Path.home() / ".cache" / "rtn-explorer")
-        so = cache / f"fused_update_{key}.so"
-        if not so.exists():
-            cache.mkdir(parents=True, exist_ok=True)
-            with tempfile.TemporaryDirectory(dir=cache) as tmp:
-                src = Path(tmp) / "fused_update.c"
-                src.write_text(C_SOURCE)
-                out = Path(tmp) / so.name
-                r = subprocess.run([cc, *_FLAGS, "-o", str(out), str(src), "-lm"], capture_output=True, text=True,
-                                   timeout=120)
-                if r.returncode != 0:
-                    raise RuntimeError(f"{cc} failed: {r.stderr.strip()[:500]}")
-                os.replace(out, so)  # atomic: concurrent builders never load a half-written file
-        lib = ctypes.CDLL(str(so))
-        lib.rtn_adam_soft_update.restype = None
-        lib.rtn_adam_soft_update.argtypes = [ctypes.c_int64, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p,
-                                             ctypes.c_float, ctypes.c_float, ctypes.c_float, ctypes.c_float,
-                                             ctypes.c_float]
-        _lib = lib
-    except Exception as e:  # no compiler, read-only home, ...: the caller falls back
-        _error = f"{type(e).__name__}: {e}"
+    if _lib is None and _error is None:
+        f, i64 = ctypes.c_float, ctypes.c_int64
+        p = ctypes.c_void_p
+        try:
+            _lib = native.build("fused_update", C_SOURCE,
+                                {"rtn_adam_soft_update": (None, [i64, p, p, p, f, f, f, f, f])})
+        except native.NativeUnavailable as e:  # no compiler, read-only home, ...: the caller falls back
+            _error = str(e)
     return _lib
 
 

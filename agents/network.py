@@ -19,6 +19,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from agents.flatten import flatten_features
 from agents.processing import (
     DEFAULT_GLOBAL_CELL,
     DEFAULT_LOCAL_SIZE,
@@ -163,7 +164,7 @@ def q_with_params(net: QNetwork, params: dict[str, torch.Tensor], branches: Sequ
     for names, x in zip(convs, branches):
         for n in names:
             x = torch.relu(F.conv2d(x, params[n + ".weight"], params[n + ".bias"]))
-        feats.append(x.flatten(1))
+        feats.append(flatten_features(x))
     h = torch.cat(feats + [_scalar_column(scalar, feats[0].dtype)], dim=1)
     for i, n in enumerate(linears):
         h = F.linear(h, params[n + ".weight"], params[n + ".bias"])
@@ -201,7 +202,7 @@ def fused_q(net: QNetwork, params: Sequence[dict[str, torch.Tensor]], branches: 
             x = conv_pw(x, w, b, [0, 0], [1, 1], [1, 1], 1 if j == 0 else k, "relu", [], "")
         c = x.shape[1] // k
         for i in range(k):
-            feats[i].append(x[:, i * c:(i + 1) * c].flatten(1))
+            feats[i].append(flatten_features(x[:, i * c:(i + 1) * c]))
     col = _scalar_column(scalar, feats[0][0].dtype)
     out = []
     for p, f in zip(params, feats):
