@@ -36,6 +36,8 @@ __all__ = [
     "uses_centering",
     "uses_global_local",
     "branch_kinds",
+    "branch_divisor",
+    "branch_to_float",
     "branch_shapes",
     "center",
     "global_pool",
@@ -360,23 +362,40 @@ def views_to_float(
     kinds = branch_kinds(variant)
     if len(packed) != len(kinds):
         raise ValueError(f"variant {variant!r} has {len(kinds)} branch(es); got {len(packed)}")
-    out = []
+    return tuple(branch_to_float(binary, energy, branch_divisor(kind, g), energy_scale, energy_channel, dtype,
+                                 channels_last) for kind, (binary, energy) in zip(kinds, packed))
+
+
+def branch_divisor(kind: str, g: int = DEFAULT_GLOBAL_CELL) -> int:
+    """k, the map cells one cell of a branch of this kind covers: g*g for "global", else 1."""
+    return g * g if kind == "global" else 1
+
+
+def branch_to_float(
+    binary: torch.Tensor,
+    energy: torch.Tensor,
+    k: int,
+    energy_scale: int = ENERGY_SCALE,
+    energy_channel: int = ENERGY_CHANNEL,
+    dtype: torch.dtype = torch.float32,
+    channels_last: bool = False,
+) -> torch.Tensor:
+    """One branch of ``views_to_float``: binary uint8 ``[B, C-1, H, W]`` / k and energy int16
+    ``[B, 1, H, W]`` / (k * energy_scale), the energy inserted at channel `energy_channel`:
+    float ``[B, C, H, W]`` in `dtype`."""
     e = energy_channel
-    for kind, (binary, energy) in zip(kinds, packed):
-        k = g * g if kind == "global" else 1
-        b, c1, h, w = binary.shape
-        if channels_last:
-            x = torch.empty((b, h, w, c1 + 1), dtype=dtype, device=binary.device).permute(0, 3, 1, 2)
-        else:
-            x = torch.empty((b, c1 + 1, h, w), dtype=dtype, device=binary.device)
-        # Counts (at most 255) are exact in bf16, and a bf16 division rounds the float32 quotient
-        # once, so dividing in `dtype` gives the float32 value rounded to it; energy units (up to
-        # 4050) are not exact in bf16 and are divided in float32. Then same-dtype copies into x.
-        counts = binary.to(dtype)
-        if k > 1:
-            counts.div_(k)
-        x[:, :e].copy_(counts[:, :e])
-        x[:, e : e + 1].copy_(energy.to(torch.float32).div_(k * energy_scale))
-        x[:, e + 1 :].copy_(counts[:, e:])
-        out.append(x)
-    return tuple(out)
+    b, c1, h, w = binary.shape
+    if channels_last:
+        x = torch.empty((b, h, w, c1 + 1), dtype=dtype, device=binary.device).permute(0, 3, 1, 2)
+    else:
+        x = torch.empty((b, c1 + 1, h, w), dtype=dtype, device=binary.device)
+    # Counts (at most 255) are exact in bf16, and a bf16 division rounds the float32 quotient
+    # once, so dividing in `dtype` gives the float32 value rounded to it; energy units (up to
+    # 4050) are not exact in bf16 and are divided in float32. Then same-dtype copies into x.
+    counts = binary.to(dtype)
+    if k > 1:
+        counts.div_(k)
+    x[:, :e].copy_(counts[:, :e])
+    x[:, e : e + 1].copy_(energy.to(torch.float32).div_(k * energy_scale))
+    x[:, e + 1 :].copy_(counts[:, e:])
+    return x

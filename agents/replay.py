@@ -31,16 +31,18 @@ from typing import NamedTuple, Sequence
 import numpy as np
 import torch
 
-from agents.processing import (DEFAULT_GLOBAL_CELL, DEFAULT_LOCAL_SIZE, ENERGY_SCALE, PackedView, branch_shapes,
-                               validate_variant, views_to_float)
+from agents.processing import (DEFAULT_GLOBAL_CELL, DEFAULT_LOCAL_SIZE, ENERGY_SCALE, PackedView, branch_divisor,
+                               branch_kinds, branch_shapes, validate_variant, views_to_float)
+from agents.unpack import gather_float_views
 
 __all__ = ["ReplayBuffer", "Batch", "bytes_per_transition"]
 
 
 class Batch(NamedTuple):
-    """A minibatch in packed form (convert with `views_to_float`, or `ReplayBuffer.to_float`).
+    """A minibatch in packed form (convert with `views_to_float`), or with float views.
 
-    views / next_views: one (binary uint8 [B, C-1, H, W], energy int16 [B, 1, H, W]) pair per branch.
+    views / next_views: one (binary uint8 [B, C-1, H, W], energy int16 [B, 1, H, W]) pair per branch,
+    or (`ReplayBuffer.gather` with a dtype) one float [B, C, H, W] tensor per branch.
     energy / next_energy: float32 [B] own energy / 450. action int64 [B]. reward float32 [B].
     done bool [B] (no bootstrap). index / next_index: int64 [B] slots.
     """
@@ -188,19 +190,27 @@ class ReplayBuffer:
                 raise RuntimeError("replay buffer holds no complete transition")
         return idx
 
-    def gather(self, idx: np.ndarray) -> Batch:
-        """The transitions at slots `idx` (packed views of s and s'), on `self.device`."""
+    def gather(self, idx: np.ndarray, dtype: torch.dtype | None = None, channels_last: bool = False) -> Batch:
+        """The transitions at slots `idx` on `self.device`: views and next_views packed, or with
+        `dtype` the float branch tensors of `views_to_float` in that dtype (and memory format),
+        read straight from the storage (`agents.unpack`: one C pass for bf16 channels-last on the CPU)."""
         it = torch.from_numpy(np.asarray(idx, dtype=np.int64))
         nt = self.next[it].long()
         both = torch.cat([it, nt])
         b = len(it)
         dev = self.device
         views, next_views = [], []
-        for binary, energy in zip(self.binary, self.energy_maps):
-            bb = binary.index_select(0, both).to(dev, non_blocking=True)
-            ee = energy.index_select(0, both).to(dev, non_blocking=True)
-            views.append((bb[:b], ee[:b]))
-            next_views.append((bb[b:], ee[b:]))
+        for kind, binary, energy in zip(branch_kinds(self.variant), self.binary, self.energy_maps):
+            if dtype is None:
+                bb = binary.index_select(0, both).to(dev, non_blocking=True)
+                ee = energy.index_select(0, both).to(dev, non_blocking=True)
+                views.append((bb[:b], ee[:b]))
+                next_views.append((bb[b:], ee[b:]))
+            else:
+                x = gather_float_views(binary, energy, both, branch_divisor(kind, self.g), self.energy_scale,
+                                       dtype=dtype, channels_last=channels_last, device=dev)
+                views.append(x[:b])
+                next_views.append(x[b:])
         sc = self.scalar.index_select(0, both).to(dev, non_blocking=True)
         return Batch(
             views=tuple(views),
@@ -215,9 +225,9 @@ class ReplayBuffer:
             next_land_ok=None if self.land_ok is None else self.land_ok.index_select(0, nt).to(dev, non_blocking=True),
         )
 
-    def sample(self, batch_size: int) -> Batch:
-        """A uniform minibatch of complete transitions."""
-        return self.gather(self.sample_indices(batch_size))
+    def sample(self, batch_size: int, dtype: torch.dtype | None = None, channels_last: bool = False) -> Batch:
+        """A uniform minibatch of complete transitions (`gather`'s dtype and channels_last)."""
+        return self.gather(self.sample_indices(batch_size), dtype, channels_last)
 
     def float_views(self, packed: Sequence, dtype: torch.dtype = torch.float32) -> tuple[torch.Tensor, ...]:
         """`views_to_float` for this buffer's variant: the network's float branch tensors."""

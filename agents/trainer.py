@@ -61,7 +61,6 @@ from agents.network import QNetwork, cast_params, count_parameters, fused_availa
 from agents.policy import (LAND, RTNPolicy, acting_copy, batched_q, landing_available, mask_unavailable,
                            pack_active, resolve_device, sample_actions, softmax_policy, sync_acting_copy,
                            world_energy_scale)
-from agents.processing import views_to_float
 from agents.replay import ReplayBuffer
 from benchmark.env import NUM_ACTIONS, EnvState, VectorEnv, observe, world_preset
 from benchmark.env.metrics import episode_metrics
@@ -403,14 +402,11 @@ class Trainer:
     # ------------------------------------------------------------------------------------------
     # one gradient step (compiled as a whole when cfg.compile)
     # ------------------------------------------------------------------------------------------
-    def _gradient_step(self, views, energy, action, reward, done, next_views, next_energy, next_land_ok=None):
+    def _gradient_step(self, s, energy, action, reward, done, s2, next_energy, next_land_ok=None):
+        """s, s2: float branch tensors of s and s' (`sample_batch`)."""
         cfg = self.cfg
         bf16 = cfg.precision == "bf16"
         dtype = torch.bfloat16 if bf16 else torch.float32
-        s = views_to_float(views, cfg.variant, cfg.global_cell, energy_scale=self.energy_scale, dtype=dtype,
-                           channels_last=cfg.channels_last)
-        s2 = views_to_float(next_views, cfg.variant, cfg.global_cell, energy_scale=self.energy_scale, dtype=dtype,
-                            channels_last=cfg.channels_last)
         if self._update is not None:  # bf16 copies the last fused update wrote; gradients land on them
             online, target = self._update.weights()
         else:
@@ -440,8 +436,14 @@ class Trainer:
             soft_update_(self.target, self.online, cfg.tau)
         return loss.detach(), q_taken.detach().mean()
 
+    def sample_batch(self):
+        """A minibatch whose views are the step's float branch tensors (bf16 or float32, in the
+        step's memory format), read straight from the buffer's storage."""
+        dtype = torch.bfloat16 if self.cfg.precision == "bf16" else torch.float32
+        return self.buffer.sample(self.cfg.batch_size, dtype, self.cfg.channels_last)
+
     def gradient_step(self) -> None:
-        b = self.buffer.sample(self.cfg.batch_size)
+        b = self.sample_batch()
         loss, q = self._step_fn(b.views, b.energy, b.action, b.reward, b.done, b.next_views, b.next_energy,
                                 b.next_land_ok)
         self._acc += torch.stack([loss.double(), q.double(), self._one])  # no host sync per step

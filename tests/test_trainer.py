@@ -122,7 +122,7 @@ def test_gradient_step_is_the_reference_ddqn_step(precision, channels_last, fuse
         while len(t.buffer) < t.prefill_target:
             t.collect_step(random_actions=True)
     for _ in range(4):
-        b = fast.buffer.sample(cfg.batch_size)
+        b = fast.sample_batch()  # float views, read straight from the buffer (agents.unpack)
         loss_fast, _ = fast._step_fn(b.views, b.energy, b.action, b.reward, b.done, b.next_views, b.next_energy,
                                      b.next_land_ok)
         loss_ref = _reference_gradient_step(ref, ref.buffer.gather(b.index))
