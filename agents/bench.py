@@ -5,8 +5,9 @@ Figures (each the median of `args.repeats` timed repeats after a warm-up, unless
 * ``train_steps_per_s``: gradient steps per second of RTN-Explorer at batch 128 with the `cpu`
   preset's numerics (bf16 copies of fp32 master weights, eager, channels-last, fused Adam, the
   fused update, 1 thread), through the trainer's own code path: uniform sampling from the packed
-  replay buffer, unpacking to bf16, both networks on s' in one fused pass, DDQN target, loss,
-  backward, Adam(amsgrad) + soft update + the next bf16 copies in one C pass
+  replay buffer, its rows read straight into bf16 channels-last (one C pass, `agents.unpack`), both
+  networks on s' in one fused pass, DDQN target, loss, backward (each branch flattened by a C
+  transpose, `agents.flatten`), Adam(amsgrad) + soft update + the next bf16 copies in one C pass
   (``train_config.fused_update`` says whether it ran: "on", or why not). The median of 5 rounds
   (or ``--repeats``) of 50 steps, interleaved with the rounds of ``bf16_eager_without_fused_update``
   (the same step with torch's fused Adam, lerp and casts) and ``fp32_eager``, so that the host's

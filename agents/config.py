@@ -233,9 +233,9 @@ CPU = replace(
     eval_interval=25_000,
     stats_window=100,
 )
-"""`cpu`: the recipe for about 1.5 hours on this 2-core CPU (about 1.4-1.6 h with 1 thread at 38-42
-gradient steps/s; under 1.1 h with ``--threads 2`` at 54-68/s when nobody else uses the machine;
-session 9's bench runs in results/bench/). Differences
+"""`cpu`: the recipe for about 1.5 hours on this 2-core CPU (about 1.2-1.4 h with 1 thread at 45-52
+gradient steps/s; under 1 h with ``--threads 2`` at 62-70/s when nobody else uses the machine;
+session 10's bench runs in results/bench/). Differences
 from `paper`, every one of them:
 
 * total_gradient_steps 200,000 instead of 3,000,000 (15x fewer: what ~1.5 h buys);
@@ -250,9 +250,9 @@ from `paper`, every one of them:
 * precision bf16 (autocast's arithmetic; fp32 master weights, optimizer state and loss), channels_last True,
   fused Adam, fused_update (the same numbers in one C pass after the backward): speed only (see
   results/bf16_check/ for the bf16-vs-fp32 learning check). compile stays False: on this CPU, eager
-  bf16 was faster than the compiled step (38.5 vs 32.2 gradient steps/s with 1 thread in session 9's
+  bf16 was faster than the compiled step (52.2 vs 36.0 gradient steps/s with 1 thread in session 10's
   bench) and needs no compile time;
-* threads 1: the machine is shared; with 2 OpenMP threads a gradient step is ~1.5-1.7x faster on an
+* threads 1: the machine is shared; with 2 OpenMP threads a gradient step is ~1.2-1.4x faster on an
   idle machine but collapses to 1-4 steps/s as soon as another process competes for a core
   (every parallel region waits for the descheduled thread), while 1 thread keeps 35-41/s. Use
   ``--threads 2`` on a dedicated machine;
