@@ -182,5 +182,5 @@ def flatten_features(x: torch.Tensor) -> torch.Tensor:
     """``x.flatten(1)`` (``[B, C, H, W]`` -> ``[B, C*H*W]``, channels-first order), differentiable;
     for 16-bit channels-last CPU tensors one C transpose each way, the gradient channels-last."""
     if _applies(x) and _load() is not None:
-        return _Flatten.apply(x)
+        return _Flatten.apply(x) if x.requires_grad and torch.is_grad_enabled() else _flatten(_lib, x)
     return x.flatten(1)
