@@ -98,10 +98,6 @@ void rtn_unflatten(const uint16_t* src, uint16_t* dst, int64_t B, int64_t hw, in
 }
 """
 
-_lib: ctypes.CDLL | None = None
-_error: str | None = None
-
-
 def _check(lib: ctypes.CDLL) -> bool:
     """Both loops against torch on channel counts, cell counts and slices of every branch kind."""
     gen = torch.Generator().manual_seed(0)
@@ -117,31 +113,12 @@ def _check(lib: ctypes.CDLL) -> bool:
     return True
 
 
-def _load() -> ctypes.CDLL | None:
-    global _lib, _error
-    if _lib is None and _error is None:
-        i64, p = ctypes.c_int64, ctypes.c_void_p
-        try:
-            lib = native.build("flatten", C_SOURCE, {"rtn_flatten": (None, [p, p] + [i64] * 6),
-                                                    "rtn_unflatten": (None, [p, p] + [i64] * 4)})
-            if _check(lib):
-                _lib = lib
-            else:
-                _error = "the C transpose does not reproduce torch's flatten here"
-        except native.NativeUnavailable as e:
-            _error = str(e)
-    return _lib
-
-
-def available() -> bool:
-    """Whether the C transpose was built here and reproduces ``flatten(1)``."""
-    return _load() is not None
-
-
-def unavailable_reason() -> str | None:
-    """Why `available()` is False (None when it is True)."""
-    _load()
-    return _error
+_i64, _p = ctypes.c_int64, ctypes.c_void_p
+_LOOP = native.Loop("flatten", C_SOURCE, {"rtn_flatten": (None, [_p, _p] + [_i64] * 6),
+                                          "rtn_unflatten": (None, [_p, _p] + [_i64] * 4)},
+                    check=_check, mismatch="the C transpose does not reproduce torch's flatten here")
+available = _LOOP.available
+unavailable_reason = _LOOP.unavailable_reason
 
 
 def _flatten(lib: ctypes.CDLL, x: torch.Tensor) -> torch.Tensor:
@@ -164,11 +141,11 @@ class _Flatten(torch.autograd.Function):
     @staticmethod
     def forward(ctx, x):
         ctx.shape = x.shape
-        return _flatten(_lib, x)
+        return _flatten(_LOOP.lib(), x)
 
     @staticmethod
     def backward(ctx, g):
-        return _unflatten(_lib, g, ctx.shape)
+        return _unflatten(_LOOP.lib(), g, ctx.shape)
 
 
 def _applies(x: torch.Tensor) -> bool:
@@ -181,6 +158,7 @@ def _applies(x: torch.Tensor) -> bool:
 def flatten_features(x: torch.Tensor) -> torch.Tensor:
     """``x.flatten(1)`` (``[B, C, H, W]`` -> ``[B, C*H*W]``, channels-first order), differentiable;
     for 16-bit channels-last CPU tensors one C transpose each way, the gradient channels-last."""
-    if _applies(x) and _load() is not None:
-        return _Flatten.apply(x) if x.requires_grad and torch.is_grad_enabled() else _flatten(_lib, x)
+    lib = _LOOP.lib() if _applies(x) else None
+    if lib is not None:
+        return _Flatten.apply(x) if x.requires_grad and torch.is_grad_enabled() else _flatten(lib, x)
     return x.flatten(1)

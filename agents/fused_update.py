@@ -76,33 +76,10 @@ void rtn_adam_soft_update(int64_t k, const int64_t* numel, void* const* ptrs, co
 }
 """
 
-_lib: ctypes.CDLL | None = None
-_error: str | None = None
-
-
-def _load() -> ctypes.CDLL | None:
-    """Build (once per machine, see `agents.native`) and load the C loop; None if impossible."""
-    global _lib, _error
-    if _lib is None and _error is None:
-        f, i64 = ctypes.c_float, ctypes.c_int64
-        p = ctypes.c_void_p
-        try:
-            _lib = native.build("fused_update", C_SOURCE,
-                                {"rtn_adam_soft_update": (None, [i64, p, p, p, f, f, f, f, f])})
-        except native.NativeUnavailable as e:  # no compiler, read-only home, ...: the caller falls back
-            _error = str(e)
-    return _lib
-
-
-def available() -> bool:
-    """Whether the C loop could be built and loaded on this machine."""
-    return _load() is not None
-
-
-def unavailable_reason() -> str | None:
-    """Why `available()` is False (None when it is True)."""
-    _load()
-    return _error
+_f, _i64, _p = ctypes.c_float, ctypes.c_int64, ctypes.c_void_p
+_LOOP = native.Loop("fused_update", C_SOURCE, {"rtn_adam_soft_update": (None, [_i64, _p, _p, _p] + [_f] * 5)})
+available = _LOOP.available
+unavailable_reason = _LOOP.unavailable_reason
 
 
 _verified: bool | None = None
@@ -114,7 +91,7 @@ def verified() -> bool:
     8 steps, gradients of every magnitude); the trainer uses it only then. torch's float32 order of
     operations depends on its build and the CPU's vector width, so another machine may fail this
     and keep the unfused path."""
-    global _verified, _error
+    global _verified
     if _verified is None:
         _verified = False
         if available():
@@ -159,7 +136,8 @@ def verified() -> bool:
                         and all(torch.equal(v, fu.optimizer.state[q][k]) for k, v in ref_opt.state[p].items())
             _verified = bool(ok)
             if not ok:
-                _error = "the C loop is not bit-identical to this torch build's fused Adam + lerp here"
+                # built but not used: the trainer reads the reason, the bit-identity tests still run it
+                _LOOP.error = "the C loop is not bit-identical to this torch build's fused Adam + lerp here"
     return _verified
 
 
@@ -183,9 +161,9 @@ class FusedUpdate:
     """
 
     def __init__(self, online: torch.nn.Module, target: torch.nn.Module, optimizer: torch.optim.Optimizer):
-        lib = _load()
+        lib = _LOOP.lib()
         if lib is None:
-            raise RuntimeError(f"the fused update is unavailable: {_error}")
+            raise RuntimeError(f"the fused update is unavailable: {_LOOP.error}")
         self._lib = lib
         if len(optimizer.param_groups) != 1:
             raise ValueError("FusedUpdate needs an optimizer with one parameter group")

@@ -4,7 +4,8 @@
 ``cc`` or ``gcc``) and caches the library under ``$RTN_EXPLORER_CACHE`` (default
 ``~/.cache/rtn-explorer``), keyed by the source, the flags, the compiler's version and the CPU's
 feature flags; it returns the loaded library, or raises `NativeUnavailable` with the reason (no
-compiler, a read-only cache, a failed build). Callers keep a torch path for that case.
+compiler, a read-only cache, a failed build). `Loop` builds one on first use and checks it against
+torch; callers keep a torch path for when it is unavailable.
 """
 from __future__ import annotations
 
@@ -15,8 +16,9 @@ import shutil
 import subprocess
 import tempfile
 from pathlib import Path
+from typing import Callable
 
-__all__ = ["FLAGS", "NativeUnavailable", "build"]
+__all__ = ["FLAGS", "NativeUnavailable", "build", "Loop"]
 
 #: ``-ffp-contract=off``: a loop's multiply-adds are fused only where its source calls ``fmaf``
 #: (the fused update repeats torch's float32 operations exactly).
@@ -72,3 +74,46 @@ def build(name: str, source: str, functions: dict[str, tuple[object, list]]) -> 
         raise
     except Exception as e:  # read-only home, a timeout, a missing symbol, ...
         raise NativeUnavailable(f"{type(e).__name__}: {e}") from e
+
+
+class Loop:
+    """A C library built on first use (`build`) and used only if ``check(lib)`` (its self-check
+    against torch) is True; else `error` says why and callers take their torch path.
+
+    ``lib()``: the library or None. ``available()``, ``unavailable_reason()``. ``disable(reason)``
+    turns it off (a later, stricter check failed; tests)."""
+
+    def __init__(self, name: str, source: str, functions: dict[str, tuple[object, list]],
+                 check: Callable[[ctypes.CDLL], bool] | None = None, mismatch: str = "its self-check failed"):
+        self.name, self.source, self.functions = name, source, functions
+        self.check, self.mismatch = check, mismatch
+        self._lib: ctypes.CDLL | None = None
+        self.error: str | None = None
+
+    def lib(self) -> ctypes.CDLL | None:
+        if self._lib is None and self.error is None:
+            try:
+                lib = build(self.name, self.source, self.functions)
+                if self.check is None or self.check(lib):
+                    self._lib = lib
+                else:
+                    self.error = self.mismatch
+            except NativeUnavailable as e:  # no compiler, read-only home, ...: the caller falls back
+                self.error = str(e)
+        return self._lib
+
+    def available(self) -> bool:
+        """Whether the loop was built here (and passed its check)."""
+        return self.lib() is not None
+
+    def unavailable_reason(self) -> str | None:
+        """Why `available()` is False (None when it is True)."""
+        self.lib()
+        return self.error
+
+    def disable(self, reason: str) -> None:
+        self._lib, self.error = None, reason
+
+    def enable(self) -> None:
+        """Undo `disable`: build and check again on the next use."""
+        self._lib, self.error = None, None

@@ -122,8 +122,6 @@ void rtn_gather_views(const uint8_t* bin, const int16_t* en, const int64_t* idx,
 }
 """
 
-_lib: ctypes.CDLL | None = None
-_error: str | None = None
 _tables: dict[tuple, tuple[torch.Tensor, torch.Tensor]] = {}
 
 
@@ -174,30 +172,11 @@ def _check(lib) -> bool:
     return True
 
 
-def _load():
-    global _lib, _error
-    if _lib is None and _error is None:
-        i64, p = ctypes.c_int64, ctypes.c_void_p
-        try:
-            lib = native.build("unpack", C_SOURCE, {"rtn_gather_views": (None, [p, p, p, i64, i64, i64, i64, p, p, p])})
-            if _check(lib):
-                _lib = lib
-            else:
-                _error = "the C pass does not reproduce branch_to_float here"
-        except native.NativeUnavailable as e:
-            _error = str(e)
-    return _lib
-
-
-def available() -> bool:
-    """Whether the C pass was built here and reproduces ``branch_to_float``."""
-    return _load() is not None
-
-
-def unavailable_reason() -> str | None:
-    """Why `available()` is False (None when it is True)."""
-    _load()
-    return _error
+_i64, _p = ctypes.c_int64, ctypes.c_void_p
+_LOOP = native.Loop("unpack", C_SOURCE, {"rtn_gather_views": (None, [_p, _p, _p, _i64, _i64, _i64, _i64, _p, _p, _p])},
+                    check=_check, mismatch="the C pass does not reproduce branch_to_float here")
+available = _LOOP.available
+unavailable_reason = _LOOP.unavailable_reason
 
 
 def gather_float_views(binary: torch.Tensor, energy: torch.Tensor, index: torch.Tensor, k: int,
@@ -214,10 +193,11 @@ def gather_float_views(binary: torch.Tensor, energy: torch.Tensor, index: torch.
             and binary.device.type == "cpu" and energy.device.type == "cpu" and 0 <= energy_channel <= c1
             and binary.dtype == torch.uint8 and energy.dtype == torch.int16 and binary.is_contiguous()
             and energy.is_contiguous() and index.dtype == torch.int64 and len(index) > 0)
-    if fast and _load() is not None:
+    lib = _LOOP.lib() if fast else None
+    if lib is not None:
         index = index.contiguous()
         n = binary.shape[0]
         if int(index.min()) < 0 or int(index.max()) >= n:  # the C pass does not check bounds
             raise IndexError(f"index out of range for {n} rows")
-        return _c_gather(_lib, binary, energy, index, k, energy_scale, energy_channel, dtype)
+        return _c_gather(lib, binary, energy, index, k, energy_scale, energy_channel, dtype)
     return _torch_gather(binary, energy, index, k, energy_scale, energy_channel, dtype, channels_last, device)

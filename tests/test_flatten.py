@@ -81,12 +81,11 @@ def test_the_networks_values_and_gradients_do_not_change():
         return [q, *grads, *both]
 
     ours = run()
-    original = flatten._lib
-    flatten._lib = None
-    flatten._error = "disabled by the test"
+    flatten._LOOP.disable("disabled by the test")
     try:
         assert not flatten.available()
         torch_path = run()
     finally:
-        flatten._lib, flatten._error = original, None
+        flatten._LOOP.enable()
+    assert flatten.available()
     assert all(torch.equal(a, b) for a, b in zip(ours, torch_path))
