@@ -400,7 +400,7 @@ class Trainer:
             self._recording[starting] = True
 
     # ------------------------------------------------------------------------------------------
-    # one gradient step (compiled as a whole when cfg.compile)
+    # one gradient step (compiled when cfg.compile; sample_batch has already converted the views)
     # ------------------------------------------------------------------------------------------
     def _gradient_step(self, s, energy, action, reward, done, s2, next_energy, next_land_ok=None):
         """s, s2: float branch tensors of s and s' (`sample_batch`)."""
