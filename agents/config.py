@@ -253,8 +253,9 @@ from `paper`, every one of them:
   bf16 was faster than the compiled step (52.2 vs 36.0 gradient steps/s with 1 thread in session 10's
   bench) and needs no compile time;
 * threads 1: the machine is shared; with 2 OpenMP threads a gradient step is ~1.2-1.4x faster on an
-  idle machine but collapses to 1-4 steps/s as soon as another process competes for a core
-  (every parallel region waits for the descheduled thread), while 1 thread keeps 35-41/s. Use
+  idle machine but, as observed during development (not a benchmarked figure), collapses to a few
+  steps/s as soon as another process competes for a core (every parallel region waits for the
+  descheduled thread), while 1 thread keeps most of its speed. Use
   ``--threads 2`` on a dedicated machine;
 * run management: checkpoint every 10,000 gradient steps, greedy evaluation of 100 episodes every
   25,000 gradient steps.

@@ -4,10 +4,10 @@ On the CPU the convolutions run channels-last (``[B, C, H, W]`` with the C value
 adjacent), while the network flattens each branch in the paper's channels-first order
 (``[B, C*H*W]``, the dense layer's weight columns are in that order). ``x.flatten(1)`` of a
 channels-last tensor is a strided copy, and its gradient comes back channels-first, so the
-backward's ReLU and convolution then mix memory formats; at batch 128 that was about 6 % of a
-bf16 gradient step. `flatten_features` does the same transpose with a blocked 16 x 16 C loop and
+backward's ReLU and convolution then mix memory formats. `flatten_features` does the same transpose with a blocked 16 x 16 C loop and
 returns a channels-last gradient. Pure data movement: every value is the one ``flatten(1)``
-gives (tests), so nothing numeric changes.
+gives (tests), so nothing numeric changes. Its gain, with `agents.unpack`'s: ``python -m agents.bench
+ab --rev 2de89e6`` (results/bench/ab-session10-*.json).
 
 It applies to 16-bit CPU tensors (bf16, the `cpu` preset's precision) whose cells are evenly
 strided with adjacent channels (channels-last, or a channel slice of one, as `fused_q` takes);

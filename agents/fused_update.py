@@ -3,9 +3,10 @@
 After ``loss.backward()`` a bf16 DDQN step on the CPU otherwise makes five passes over the
 1.17 M weights: the gradient cast to float32, fused Adam(amsgrad) on the float32 master weights,
 the soft target update (lerp), and the next step's casts of both networks to bf16. Those passes
-are memory-bound, about a sixth of a step at batch 128 on one core. `FusedUpdate` does all of it in
-one pass of a small C loop per weight tensor, reading the bf16 gradients straight from the bf16
-weight copies the forward used (so autograd casts no gradient either).
+are memory-bound. `FusedUpdate` does all of it in one pass of a small C loop per weight tensor,
+reading the bf16 gradients straight from the bf16 weight copies the forward used (so autograd
+casts no gradient either); its gain was measured with ``python -m agents.bench ab --rev ed56a73``
+(results/bench/ab-session9-*.json).
 
 The result is bit-identical to ``torch.optim.Adam(amsgrad=True, fused=True).step()`` followed by
 ``torch._foreach_lerp_(target, online, tau)`` and the two ``.to(torch.bfloat16)`` casts

@@ -244,6 +244,7 @@ class Trainer:
         if cfg.threads > 0:
             torch.set_num_threads(cfg.threads)
         self.device = resolve_device(cfg.device)
+        self.step_dtype = torch.bfloat16 if cfg.precision == "bf16" else torch.float32  # the gradient step's arithmetic
 
         # --- world and environments: team size in [2, 6] and energy in [400, 450] per episode come
         # from the world (num_uavs=None); the training stream is seed + env_seed_offset.
@@ -405,8 +406,7 @@ class Trainer:
     def _gradient_step(self, s, energy, action, reward, done, s2, next_energy, next_land_ok=None):
         """s, s2: float branch tensors of s and s' (`sample_batch`)."""
         cfg = self.cfg
-        bf16 = cfg.precision == "bf16"
-        dtype = torch.bfloat16 if bf16 else torch.float32
+        bf16, dtype = cfg.precision == "bf16", self.step_dtype
         if self._update is not None:  # bf16 copies the last fused update wrote; gradients land on them
             online, target = self._update.weights()
         else:
@@ -439,8 +439,7 @@ class Trainer:
     def sample_batch(self):
         """A minibatch whose views are the step's float branch tensors (bf16 or float32, in the
         step's memory format), read straight from the buffer's storage."""
-        dtype = torch.bfloat16 if self.cfg.precision == "bf16" else torch.float32
-        return self.buffer.sample(self.cfg.batch_size, dtype, self.cfg.channels_last)
+        return self.buffer.sample(self.cfg.batch_size, self.step_dtype, self.cfg.channels_last)
 
     def gradient_step(self) -> None:
         b = self.sample_batch()

@@ -3,11 +3,12 @@
 A gradient step needs s and s' of 128 transitions as float branch tensors. The replay buffer stores
 them packed (`agents.processing.process_packed`: uint8 counts and int16 energy units, channels
 first), so the step gathered the rows (``index_select``) and converted them in several strided
-torch passes (`agents.processing.branch_to_float`), about 7 % of a bf16 step at batch 128.
+torch passes (`agents.processing.branch_to_float`).
 `gather_float_views` reads the rows where they lie and writes the bf16 channels-last branch tensor
 directly: each value is looked up in a table that `branch_to_float` itself computed for every
 possible count (0-255) and energy (every int16), so every value is the one ``branch_to_float``
-gives, by construction (tests compare them too).
+gives, by construction (tests compare them too). Its gain, with `agents.flatten`'s: ``python -m
+agents.bench ab --rev 2de89e6`` (results/bench/ab-session10-*.json).
 
 It applies to 16-bit output (bf16, the `cpu` preset's precision) in channels-last on the CPU; any
 other request, or a machine without a C compiler, takes the torch path (``index_select`` +
@@ -189,7 +190,7 @@ def gather_float_views(binary: torch.Tensor, energy: torch.Tensor, index: torch.
     one branch, on the CPU), index int64 ``[n]``. One C pass for 16-bit channels-last output on the
     CPU; otherwise ``index_select`` and the torch conversion."""
     c1 = binary.shape[1]
-    fast = (channels_last and torch.empty((), dtype=dtype).element_size() == 2 and torch.device(device).type == "cpu"
+    fast = (channels_last and dtype.itemsize == 2 and torch.device(device).type == "cpu"
             and binary.device.type == "cpu" and energy.device.type == "cpu" and 0 <= energy_channel <= c1
             and binary.dtype == torch.uint8 and energy.dtype == torch.int16 and binary.is_contiguous()
             and energy.is_contiguous() and index.dtype == torch.int64 and len(index) > 0)

@@ -54,6 +54,9 @@ def test_other_requests_take_the_torch_path(dtype, channels_last):
     energy = torch.randint(0, 4050, (8, 1, 5, 5), generator=gen, dtype=torch.int16)
     index = torch.tensor([7, 1, 1])
     ours = gather_float_views(binary, energy, index, 9, 450, 5, dtype, channels_last)
+    # the C pass writes 16-bit channels-last only: a wrong route would show in the dtype, layout or values
+    assert ours.dtype == dtype
+    assert ours.is_contiguous(memory_format=torch.channels_last if channels_last else torch.contiguous_format)
     assert torch.equal(ours, branch_to_float(binary[index], energy[index], 9, 450, 5, dtype, channels_last))
 
 
