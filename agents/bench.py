@@ -5,9 +5,9 @@ Figures (each the median of `args.repeats` timed repeats after a warm-up, unless
 * ``train_steps_per_s``: gradient steps per second of RTN-Explorer at batch 128 with the `cpu`
   preset's numerics (bf16 copies of fp32 master weights, eager, channels-last, fused Adam, the
   fused update, 1 thread), through the trainer's own code path: uniform sampling from the packed
-  replay buffer, its rows read straight into bf16 channels-last (one C pass, `agents.unpack`), both
+  replay buffer, its rows read straight into bf16 channels-last (one C pass, `agents.fast.unpack`), both
   networks on s' in one fused pass, DDQN target, loss, backward (each branch flattened by a C
-  transpose, `agents.flatten`), Adam(amsgrad) + soft update + the next bf16 copies in one C pass
+  transpose, `agents.fast.flatten`), Adam(amsgrad) + soft update + the next bf16 copies in one C pass
   (``train_config.fused_update`` says whether it ran: "on", or why not). The median of 5 rounds
   (or ``--repeats``) of 50 steps, interleaved with the rounds of ``bf16_eager_without_fused_update``
   (the same step with torch's fused Adam, lerp and casts) and ``fp32_eager``, so that the host's
@@ -36,6 +36,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from agents.config import make_config
+from agents.fast.kernels import kernels, resolve_precision
 from agents.replay import bytes_per_transition
 
 __all__ = ["section", "train_speed", "collect_speed", "ab_compare"]
@@ -129,7 +130,7 @@ def collect_speed(steps: int = 200, repeats: int = 3, weights: str | None = None
         ms.append(1000 * dt / steps)
     return {"transitions_per_s": statistics.median(rates), "best_transitions_per_s": max(rates),
             "active_uavs_per_env": statistics.median(per_env), "ms_per_step": statistics.median(ms),
-            "num_envs": cfg.num_envs, "precision": cfg.precision}
+            "num_envs": cfg.num_envs, "precision": t.precision}
 
 
 def section(args) -> dict:
@@ -141,15 +142,20 @@ def section(args) -> dict:
     torch.set_num_threads(cpu.threads)
     out = {"replay_bytes_per_transition": bytes_per_transition("global_local+centering", land_ok=cpu.action_mask)}
     out["replay_mb_for_50k"] = out["replay_bytes_per_transition"] * 50_000 / 1e6
-    main = f"{cpu.precision}_{'compiled' if cpu.compile else 'eager'}"  # the cpu preset's mode
+    precision = resolve_precision(cpu.precision)  # what the cpu preset runs on this machine
+    main = f"{precision}_{'compiled' if cpu.compile else 'eager'}"  # the cpu preset's mode here
+    out["kernels"] = kernels().to_dict()
+    out["precision_chosen"] = precision
     # the eager modes interleaved (their figures compare within the run): the preset's, the preset's
-    # without the fused update, and fp32; then the compiled modes and 2 threads, one after another
-    eager = {main: {"compile": cpu.compile}}
-    if cpu.fused_update:
-        eager[f"{main}_without_fused_update"] = {"fused_update": False}
+    # without the fused update, and the other precision (bf16 where it is not native runs emulated);
+    # then the compiled modes and 2 threads, one after another
+    eager = {main: {"compile": cpu.compile, "precision": precision}}
+    if cpu.fused_update and precision == "bf16":
+        eager[f"{main}_without_fused_update"] = {"fused_update": False, "precision": precision}
     steps = 20 if quick else 100
     if not quick:
-        eager["fp32_eager"] = {"precision": "fp32"}
+        other = "fp32" if precision == "bf16" else "bf16"
+        eager[f"{other}_eager"] = {"precision": other}
     rounds = 2 if quick else max(5, repeats)
     inter = interleaved_train_speeds(eager, steps=10 if quick else 50, rounds=rounds)
     by_mode = {name: r["steps_per_s"] for name, r in inter.items()}
@@ -160,7 +166,7 @@ def section(args) -> dict:
             by_mode[f"{precision}_compiled"] = r["steps_per_s"]
             out[f"compile_s_{precision}"] = r["first_call_s"]
         other = 2 if cpu.threads == 1 else 1  # the preset's mode with the other thread count
-        r = train_speed(cpu.precision, cpu.compile, steps=steps, repeats=repeats, threads=other)
+        r = train_speed(precision, cpu.compile, steps=steps, repeats=repeats, threads=other)
         by_mode[f"{main}_{other}_threads"] = r["steps_per_s"]
         torch.set_num_threads(cpu.threads)
     out["train_steps_per_s"] = by_mode[main]
@@ -168,13 +174,13 @@ def section(args) -> dict:
     by_variant = {"global_local+centering": by_mode[main]}
     for variant, fewer in (("none", 2), ("global_local", 1), ("centering", 10)):  # fewer steps for large nets
         n = 3 if quick else max(5, steps // fewer)
-        by_variant[variant] = train_speed(cpu.precision, cpu.compile, steps=n, repeats=repeats,
+        by_variant[variant] = train_speed(precision, cpu.compile, steps=n, repeats=repeats,
                                           variant=variant)["steps_per_s"]
     out["train_steps_per_s_by_variant"] = by_variant
     out["train_config"] = {"variant": "global_local+centering", "batch_size": 128, "mode": main,
                            "channels_last": cpu.channels_last, "fused_adam": cpu.fused_adam,
                            "threads": torch.get_num_threads(), "master_weights": "fp32",
-                           "fused_update": inter[main]["fused_update"]}
+                           "fused_update": inter[main].get("fused_update", "off")}
     c = collect_speed(steps=30 if quick else 200, repeats=repeats)
     out["collect_agent_transitions_per_s"] = c["transitions_per_s"]
     out["collect_config"] = {"num_envs": c["num_envs"], "precision": c["precision"],

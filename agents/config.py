@@ -31,7 +31,7 @@ __all__ = ["TrainConfig", "PRESETS", "PRECISIONS", "COMPILE_MODES", "make_config
            "preset_names"]
 
 #: Numeric modes of the forward/backward passes; master weights and optimizer state are always fp32.
-PRECISIONS = ("fp32", "bf16")
+PRECISIONS = ("auto", "fp32", "bf16")
 #: torch.compile modes accepted by `compile_mode`.
 COMPILE_MODES = ("default", "reduce-overhead", "max-autotune-no-cudagraphs", "max-autotune")
 
@@ -110,9 +110,11 @@ class TrainConfig:
     device: str = "auto"
     """"auto" (CUDA when available, else CPU), "cpu", "cuda" or "cuda:N"."""
     precision: str = "fp32"
-    """"fp32", or "bf16": forward and backward in bfloat16, exactly what torch.autocast(bfloat16)
+    """"fp32"; "bf16": forward and backward in bfloat16, exactly what torch.autocast(bfloat16)
     computes (weights cast from fp32 masters once per gradient step; a test compares the two bit for
-    bit), with fp32 optimizer state and an fp32 loss (PRECISIONS)."""
+    bit), with fp32 optimizer state and an fp32 loss; or "auto": bf16 where the kernel probe finds it
+    native on this machine (AVX-512/AMX CPUs, CUDA), else fp32 (`agents.fast.kernels`; config.json's
+    environment.precision says which ran). PRECISIONS."""
     compile: bool = False
     """torch.compile the whole gradient step (forward, DDQN target, loss, backward, Adam, soft update)."""
     compile_mode: str = "default"
@@ -124,7 +126,7 @@ class TrainConfig:
     fused_update: bool = False
     """bf16, eager, on the CPU (with fused_adam and amsgrad): after the backward pass, one C pass per
     weight tensor does the Adam step, the soft target update and the next step's bf16 copies of both
-    networks (`agents.fused_update`), bit-identical to fused Adam + lerp + casts; collection then
+    networks (`agents.fast.fused_update`), bit-identical to fused Adam + lerp + casts; collection then
     acts with that bf16 copy. Used only where a C compiler exists and the loop's self-check passes
     on this machine; otherwise the torch path runs (config.json says which: environment.fused_update)."""
     threads: int = 0
@@ -221,7 +223,7 @@ CPU = replace(
     lr=1e-4,
     num_envs=32,
     gradient_steps_per_env_step=0.25,
-    precision="bf16",
+    precision="auto",
     compile=False,
     channels_last=True,
     fused_adam=True,
@@ -247,7 +249,8 @@ from `paper`, every one of them:
   replay ratio) instead of ~32, and the run sees ~800,000 environment steps (~1,900 episodes, i.e.
   maps) instead of ~200,000 (~500): data is cheap here (collection costs ~6-8 % of the wall clock),
   gradient steps are not;
-* precision bf16 (autocast's arithmetic; fp32 master weights, optimizer state and loss), channels_last True,
+* precision auto: bf16 where it is native (autocast's arithmetic; fp32 master weights, optimizer state
+  and loss), fp32 on CPUs without native bf16 (AVX2 only), channels_last True,
   fused Adam, fused_update (the same numbers in one C pass after the backward): speed only (see
   results/bf16_check/ for the bf16-vs-fp32 learning check). compile stays False: on this CPU, eager
   bf16 was faster than the compiled step (52.2 vs 36.0 gradient steps/s with 1 thread in session 10's

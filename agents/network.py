@@ -19,7 +19,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from agents.flatten import flatten_features
+from agents.fast.flatten import flatten_features
 from agents.processing import (
     DEFAULT_GLOBAL_CELL,
     DEFAULT_LOCAL_SIZE,
@@ -29,7 +29,7 @@ from agents.processing import (
 )
 
 __all__ = ["QNetwork", "count_parameters", "parameter_counts", "RTN_EXPLORER_PARAMETERS", "cast_params",
-           "params_of", "q_with_params", "fused_available", "fused_q"]
+           "params_of", "q_with_params"]
 
 #: Trainable parameters of RTN-Explorer stated by the paper (800*n + 256*s + 1,170,246, n=6, s=1).
 RTN_EXPLORER_PARAMETERS: int = 1_175_302
@@ -171,46 +171,6 @@ def q_with_params(net: QNetwork, params: dict[str, torch.Tensor], branches: Sequ
         if i < len(linears) - 1:
             h = torch.relu(h)
     return h
-
-
-def fused_available(x: torch.Tensor) -> bool:
-    """Whether ``fused_q`` runs on tensors like `x`: a CPU float32/bfloat16 tensor with oneDNN."""
-    return (x.device.type == "cpu" and x.dtype in (torch.float32, torch.bfloat16)
-            and torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_convolution_pointwise"))
-
-
-def fused_q(net: QNetwork, params: Sequence[dict[str, torch.Tensor]], branches: Sequence[torch.Tensor],
-            scalar: torch.Tensor) -> list[torch.Tensor]:
-    """Q-values ``[B, A]`` of ``len(params)`` networks of net's architecture (weights ``params[i]``, e.g.
-    the online and the target network, in the branches' dtype) on the same input, for inference only.
-
-    The values of ``q_with_params`` for each (tests), with fewer passes over memory: oneDNN's fused
-    convolution + ReLU and linear + ReLU, and the first convolution of each branch run once for all
-    networks with their filters stacked (one pass over the input), the later ones as one grouped
-    convolution. Needs ``fused_available(branches[0])``."""
-    if not params:
-        raise ValueError("fused_q needs the weights of at least one network")
-    conv_pw = torch.ops.mkldnn._convolution_pointwise
-    linear_pw = torch.ops.mkldnn._linear_pointwise
-    convs, linears = net.layers()
-    k = len(params)
-    feats: list[list[torch.Tensor]] = [[] for _ in range(k)]
-    for names, x in zip(convs, branches):
-        for j, n in enumerate(names):
-            w = params[0][n + ".weight"] if k == 1 else torch.cat([p[n + ".weight"] for p in params])
-            b = params[0][n + ".bias"] if k == 1 else torch.cat([p[n + ".bias"] for p in params])
-            x = conv_pw(x, w, b, [0, 0], [1, 1], [1, 1], 1 if j == 0 else k, "relu", [], "")
-        c = x.shape[1] // k
-        for i in range(k):
-            feats[i].append(flatten_features(x[:, i * c:(i + 1) * c]))
-    col = _scalar_column(scalar, feats[0][0].dtype)
-    out = []
-    for p, f in zip(params, feats):
-        h = torch.cat(f + [col], dim=1)
-        for n in linears[:-1]:
-            h = linear_pw(h, p[n + ".weight"], p[n + ".bias"], "relu", [], "")
-        out.append(F.linear(h, p[linears[-1] + ".weight"], p[linears[-1] + ".bias"]))
-    return out
 
 
 def count_parameters(module: nn.Module) -> int:

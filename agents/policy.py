@@ -18,7 +18,9 @@ import numpy as np
 import torch
 
 from agents.checkpoint import CheckpointError, check_same_network, load_policy_weights, network_info
-from agents.network import QNetwork, fused_available, fused_q, params_of, q_with_params
+from agents.fast.fused_q import fused_available, fused_q
+from agents.fast.kernels import kernels, resolve_precision
+from agents.network import QNetwork, params_of, q_with_params
 from benchmark.env.state import Action
 from agents.processing import (DEFAULT_GLOBAL_CELL, DEFAULT_LOCAL_SIZE, ENERGY_SCALE, PackedView, process_packed,
                                quantize_maps, views_to_float)
@@ -120,7 +122,7 @@ def batched_q(net: torch.nn.Module, packed: Sequence[PackedView], energy: np.nda
 
     The batch is padded with zero rows to a multiple of `pad`, capped at `max_rows` (the number of
     UAV slots, so a single environment is padded to 6 rows, not 32). params: weights to act with
-    instead of net's own (same names; e.g. the trainer's bf16 copy from `agents.fused_update`)."""
+    instead of net's own (same names; e.g. the trainer's bf16 copy from `agents.fast.fused_update`)."""
     device = device or next(net.parameters()).device
     k = len(energy)
     if k == 0:
@@ -145,7 +147,8 @@ def batched_q(net: torch.nn.Module, packed: Sequence[PackedView], energy: np.nda
         bf16_weights = precision == "bf16" and next(iter(params.values())).dtype == torch.bfloat16
         views = views_to_float(pairs, variant, g, energy_scale=energy_scale, channels_last=channels_last,
                                dtype=torch.bfloat16 if bf16_weights else torch.float32)
-        if bf16_weights and fused_available(views[0]):
+        # fused kernels where the probe found them (bf16 weights, or plain fp32), never under autocast
+        if (bf16_weights or precision == "fp32") and fused_available(views[0]):
             q = fused_q(net, [params], views, en)[0]
         else:  # q_with_params with net's own weights is net's forward (tests)
             with autocast(device, precision):
@@ -171,8 +174,9 @@ class RTNPolicy:
 
     Args:
         net: a `QNetwork`. config: the training config (TrainConfig or its dict). device: where the
-        network runs ("auto": CUDA when available). precision: "fp32", "bf16" or "auto" (the
-        precision the network was trained with). greedy: argmax, else the soft-max policy of Eq. 28
+        network runs ("auto": CUDA when available). precision: "fp32", "bf16" or "auto": the
+        precision the network was trained with where that is native here, else fp32 (bf16 weights
+        widen to fp32 exactly; `agents.fast.kernels`). greedy: argmax, else the soft-max policy of Eq. 28
         with `temperature` (default: the config's) sampled with `seed`. meta: extra `describe()` fields.
     """
 
@@ -194,9 +198,9 @@ class RTNPolicy:
             energy_scale = world_energy_scale(world_preset(cfg.get("world", "paper")))
         self.energy_scale = int(energy_scale)
         self.device = resolve_device(device)
-        self.precision = cfg.get("precision", "fp32") if precision == "auto" else precision
-        if self.precision not in ("fp32", "bf16"):
-            raise ValueError(f"precision={precision!r}; allowed values: 'auto', 'fp32', 'bf16'")
+        if precision == "auto":  # bf16 (or auto) training: bf16 where it is native here, else fp32
+            precision = "fp32" if cfg.get("precision", "fp32") == "fp32" else "auto"
+        self.precision = resolve_precision(precision, self.device)
         self.channels_last = bool(cfg.get("channels_last", False) if channels_last is None else channels_last)
         self.pad = int(pad or cfg.get("inference_pad", 32))
         self.net = net.to(self.device).eval()
@@ -280,6 +284,7 @@ class RTNPolicy:
             "checkpoint_sha256": self.meta.get("checkpoint_sha256"),
             "greedy": self.greedy,
             "precision": self.precision,
+            "kernels": kernels().to_dict() if self.device.type == "cpu" else {"device": str(self.device)},
         }
         out.update({k: v for k, v in self.meta.items() if k not in out})
         return out

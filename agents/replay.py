@@ -33,7 +33,7 @@ import torch
 
 from agents.processing import (DEFAULT_GLOBAL_CELL, DEFAULT_LOCAL_SIZE, ENERGY_SCALE, PackedView, branch_divisor,
                                branch_kinds, branch_shapes, validate_variant, views_to_float)
-from agents.unpack import gather_float_views
+from agents.fast.unpack import gather_float_views
 
 __all__ = ["ReplayBuffer", "Batch", "bytes_per_transition"]
 
@@ -193,7 +193,7 @@ class ReplayBuffer:
     def gather(self, idx: np.ndarray, dtype: torch.dtype | None = None, channels_last: bool = False) -> Batch:
         """The transitions at slots `idx` on `self.device`: views and next_views packed, or with
         `dtype` the float branch tensors of `views_to_float` in that dtype (and memory format),
-        read straight from the storage (`agents.unpack`: one C pass for bf16 channels-last on the CPU)."""
+        read straight from the storage (`agents.fast.unpack`: one C pass for bf16 channels-last on the CPU)."""
         it = torch.from_numpy(np.asarray(idx, dtype=np.int64))
         nt = self.next[it].long()
         both = torch.cat([it, nt])

@@ -55,9 +55,11 @@ from torch import nn
 
 from agents.checkpoint import (REPLAY_FORMAT, TRAIN_FORMAT, CheckpointError, check_same_network, checkpoint_paths,
                                latest_checkpoint, load_checkpoint, network_info, save_checkpoint, export_policy)
-from agents import fused_update
+from agents.fast import fused_update
 from agents.config import TrainConfig, config_from_dict
-from agents.network import QNetwork, cast_params, count_parameters, fused_available, fused_q, q_with_params
+from agents.fast.fused_q import fused_available, fused_q
+from agents.fast.kernels import kernels, resolve_precision
+from agents.network import QNetwork, cast_params, count_parameters, q_with_params
 from agents.policy import (LAND, RTNPolicy, acting_copy, batched_q, landing_available, mask_unavailable,
                            pack_active, resolve_device, sample_actions, softmax_policy, sync_acting_copy,
                            world_energy_scale)
@@ -244,7 +246,8 @@ class Trainer:
         if cfg.threads > 0:
             torch.set_num_threads(cfg.threads)
         self.device = resolve_device(cfg.device)
-        self.step_dtype = torch.bfloat16 if cfg.precision == "bf16" else torch.float32  # the gradient step's arithmetic
+        self.precision = resolve_precision(cfg.precision, self.device)  # "auto": bf16 where native here
+        self.step_dtype = torch.bfloat16 if self.precision == "bf16" else torch.float32  # the gradient step's arithmetic
 
         # --- world and environments: team size in [2, 6] and energy in [400, 450] per episode come
         # from the world (num_uavs=None); the training stream is seed + env_seed_offset.
@@ -262,7 +265,7 @@ class Trainer:
         if cfg.channels_last:
             self.online = self.online.to(memory_format=torch.channels_last)
         self.target = copy.deepcopy(self.online)
-        self._acting = acting_copy(self.online, cfg.precision)  # collection's network: bf16 weights under bf16
+        self._acting = acting_copy(self.online, self.precision)  # collection's network: bf16 weights under bf16
         for p in self.target.parameters():
             p.requires_grad_(False)
         fused = bool(cfg.fused_adam)
@@ -295,12 +298,12 @@ class Trainer:
 
         self.recorder = None          # benchmark.recording.Recorder when cfg.record_every > 0
         # oneDNN's fused kernels for the two forwards on s' (CPU; not inside torch.compile, which fuses itself)
-        self._fused = not cfg.compile and fused_available(torch.empty(0, device=self.device))
-        # Adam + soft update + bf16 copies in one pass after the backward (agents/fused_update.py)
+        self._fused = not cfg.compile and fused_available(torch.empty(0, dtype=self.step_dtype, device=self.device))
+        # Adam + soft update + bf16 copies in one pass after the backward (agents/fast/fused_update.py)
         self._update: fused_update.FusedUpdate | None = None
         self.fused_update_note = "off"
         if cfg.fused_update:
-            if not (self._fused and cfg.precision == "bf16" and cfg.fused_adam and cfg.amsgrad):
+            if not (not cfg.compile and self.device.type == "cpu" and self.precision == "bf16" and cfg.fused_adam and cfg.amsgrad):
                 self.fused_update_note = "not applicable (needs bf16, eager, CPU, fused_adam, amsgrad)"
             elif not fused_update.verified():
                 self.fused_update_note = f"unavailable: {fused_update.unavailable_reason()}"
@@ -340,7 +343,7 @@ class Trainer:
                 weights = None
             q = batched_q(self._acting, packed, energy, cfg.variant, g=cfg.global_cell,
                           energy_scale=self.energy_scale, device=self.device,
-                          precision=cfg.precision, channels_last=cfg.channels_last, pad=cfg.inference_pad,
+                          precision=self.precision, channels_last=cfg.channels_last, pad=cfg.inference_pad,
                           max_rows=cfg.num_envs * self.num_uavs, params=weights)
             if land_ok is not None:
                 q = mask_unavailable(q, torch.from_numpy(land_ok))
@@ -406,7 +409,7 @@ class Trainer:
     def _gradient_step(self, s, energy, action, reward, done, s2, next_energy, next_land_ok=None):
         """s, s2: float branch tensors of s and s' (`sample_batch`)."""
         cfg = self.cfg
-        bf16, dtype = cfg.precision == "bf16", self.step_dtype
+        bf16, dtype = self.precision == "bf16", self.step_dtype
         if self._update is not None:  # bf16 copies the last fused update wrote; gradients land on them
             online, target = self._update.weights()
         else:
@@ -547,7 +550,7 @@ class Trainer:
         return row
 
     def policy(self) -> RTNPolicy:
-        return RTNPolicy(self.online, self.cfg, device=self.device, precision=self.cfg.precision,
+        return RTNPolicy(self.online, self.cfg, device=self.device, precision=self.precision,
                          channels_last=self.cfg.channels_last, pad=self.cfg.inference_pad,
                          energy_scale=self.energy_scale)
 
@@ -699,7 +702,8 @@ class RunFolder:
             "energy_scale": trainer.energy_scale,
             "environment": {"python": platform.python_version(), "torch": str(torch.__version__), "numpy": str(np.__version__),
                             "device": str(trainer.device), "torch_threads": torch.get_num_threads(),
-                            "fused_update": trainer.fused_update_note,
+                            "precision": trainer.precision, "fused_update": trainer.fused_update_note,
+                            "kernels": kernels().to_dict(),
                             "platform": platform.platform(), "processor": platform.processor()},
             "step_definitions": {
                 "env_step": "one synchronous step of one environment (all its active UAVs act)",

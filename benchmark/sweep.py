@@ -722,7 +722,10 @@ def measured_rate(cfg: dict, bench_file: Path = BENCH_FILE) -> tuple[float | Non
     if not data or "train_steps_per_s" not in data:
         return None, f"no measured rate ({bench_file} missing); pass --rate"
     threads = max(1, int(cfg.get("threads") or 1))
-    mode = f"{cfg.get('precision', 'fp32')}_{'compiled' if cfg.get('compile') else 'eager'}"
+    from agents.fast.kernels import resolve_precision  # "auto": what this machine would run
+
+    precision = resolve_precision(cfg.get("precision", "fp32"))
+    mode = f"{precision}_{'compiled' if cfg.get('compile') else 'eager'}"
     key = mode if threads == 1 else f"{mode}_{threads}_threads"
     try:
         rel = bench_file.resolve().relative_to(ROOT)

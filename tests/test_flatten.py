@@ -1,10 +1,11 @@
-"""agents.flatten: the C transpose that flattens channels-last feature maps, against torch's flatten."""
+"""agents.fast.flatten: the C transpose that flattens channels-last feature maps, against torch's flatten."""
 import pytest
 import torch
 
-from agents import flatten
-from agents.flatten import flatten_features
-from agents.network import QNetwork, fused_q, q_with_params
+from agents.fast import flatten
+from agents.fast.flatten import flatten_features
+from agents.fast.fused_q import fused_available, fused_q
+from agents.network import QNetwork, q_with_params
 
 needs_c = pytest.mark.skipif(not flatten.available(), reason=f"no C transpose: {flatten.unavailable_reason()}")
 
@@ -76,8 +77,10 @@ def test_the_networks_values_and_gradients_do_not_change():
     def run():
         q = q_with_params(net, params, branches, scalar)
         grads = torch.autograd.grad(q.float().square().sum(), list(params.values()))
-        with torch.no_grad():
-            both = fused_q(net, [params, {n: p * 0.5 for n, p in params.items()}], branches, scalar)
+        both = []
+        if fused_available(branches[0]):  # where the probe found native bf16 kernels
+            with torch.no_grad():
+                both = fused_q(net, [params, {n: p * 0.5 for n, p in params.items()}], branches, scalar)
         return [q, *grads, *both]
 
     ours = run()

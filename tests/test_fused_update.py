@@ -1,10 +1,10 @@
-"""agents.fused_update: the one-pass Adam(amsgrad) + soft update + bf16 casts against torch's kernels."""
+"""agents.fast.fused_update: the one-pass Adam(amsgrad) + soft update + bf16 casts against torch's kernels."""
 import copy
 
 import pytest
 import torch
 
-from agents import fused_update
+from agents.fast import fused_update
 from agents.network import QNetwork
 
 pytestmark = pytest.mark.skipif(not fused_update.available(), reason=f"no fused update: "

@@ -63,7 +63,7 @@ def test_the_world_imports_nothing_of_the_project():
 
 @pytest.mark.parametrize("package,other", [("agents", "baselines"), ("baselines", "agents")])
 def test_agents_and_baselines_never_import_each_other(package, other):
-    bad = offending(sources(f"{package}/*.py"), lambda m: top(m) != other)
+    bad = offending(sources(f"{package}/**/*.py"), lambda m: top(m) != other)
     assert not bad, bad
 
 
@@ -74,7 +74,7 @@ def test_the_harness_takes_a_policy_and_imports_no_implementation():
 
 
 def test_mcap_and_rerun_only_in_the_recording_module():
-    files = [f for f in sources("benchmark/**/*.py", "agents/*.py", "baselines/*.py", "paper_figures/*.py")
+    files = [f for f in sources("benchmark/**/*.py", "agents/**/*.py", "baselines/*.py", "paper_figures/*.py")
              if f != ROOT / "benchmark" / "recording.py"]
     bad = offending(files, lambda m: top(m) not in ("mcap", "rerun"))
     assert not bad, bad

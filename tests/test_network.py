@@ -138,16 +138,19 @@ def test_q_with_params_is_the_module_forward_and_bf16_autocast(variant):
     assert all(p.grad.dtype == torch.float32 and torch.equal(p.grad, g) for p, g in zip(net.parameters(), ref_grads))
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16], ids=["fp32", "bf16"])
 @pytest.mark.parametrize("variant", VARIANTS)
-def test_fused_q_gives_each_networks_q_values(variant):
-    from agents.network import cast_params, fused_available, fused_q, q_with_params
+def test_fused_q_gives_each_networks_q_values(variant, dtype):
+    from agents.fast.fused_q import fused_available, fused_q
+    from agents.fast.kernels import kernels
+    from agents.network import cast_params, q_with_params
 
     torch.manual_seed(1)
     a, b = QNetwork(variant), QNetwork(variant)
     x, s = _inputs(a, batch=7)
-    if not fused_available(x[0]):
-        pytest.skip("oneDNN is not available")
-    for dtype in (torch.float32, torch.bfloat16):
+    if not fused_available(x[0].to(dtype)):
+        pytest.skip(f"the probe turned the fused {dtype} kernels off here: {kernels().reasons}")
+    if True:
         for channels_last in (False, True):
             v = [t.to(dtype) for t in x]
             if channels_last:

@@ -154,7 +154,11 @@ def test_help_and_dry_run_import_neither_torch_nor_ray():
 
 def test_dry_run_prints_runs_and_cost_from_the_bench_file(tmp_path, capsys):
     bench = json.loads(sweep.BENCH_FILE.read_text())
-    rate = bench["train_steps_per_s_by_mode"]["bf16_eager"]  # the cpu preset: bf16, eager, 1 thread
+    from agents.config import make_config
+    from agents.fast.kernels import resolve_precision
+
+    mode = f"{resolve_precision(make_config('cpu').precision)}_eager"  # the cpu preset here: eager, 1 thread
+    rate = bench["train_steps_per_s_by_mode"][mode]
     out = tmp_path / "s"
     assert sweep.main_sweep(["--dry-run", "--out", str(out), "--preset", "cpu"]) == 0
     text = capsys.readouterr().out
@@ -162,7 +166,7 @@ def test_dry_run_prints_runs_and_cost_from_the_bench_file(tmp_path, capsys):
     assert "runs: 192 (192 to run), 200,000 gradient steps each, 38,400,000 in all" in text
     assert f"{rate:.2f} gradient steps/s" in text and sweep.BENCH_FILE.name in text
     # each network at its own measured rate where the bench file has one (48 cells per variant)
-    measured = bench.get("train_steps_per_s_by_variant", {})
+    measured = bench.get("train_steps_per_s_by_variant", {}) if mode == bench["train_config"]["mode"] else {}
     by_variant = {v: measured.get(v, rate) for v in ("none", "global_local", "centering")}
     by_variant["global_local+centering"] = rate
     assert f"{sum(48 * 200_000 / r for r in by_variant.values()) / 3600:,.1f} run-hours" in text

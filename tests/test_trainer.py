@@ -109,7 +109,7 @@ def test_gradient_step_is_the_reference_ddqn_step(precision, channels_last, fuse
     fused forwards of both networks on s', Adam + soft update + casts in one pass) ends with the
     parameters and optimizer state of the plain autocast step on the modules: bit for bit in bf16,
     to float32 rounding in fp32 (oneDNN's fp32 kernels round differently)."""
-    from agents import fused_update as fu
+    from agents.fast import fused_update as fu
     from agents.trainer import Trainer
 
     if fused_update and not fu.verified():
@@ -122,7 +122,7 @@ def test_gradient_step_is_the_reference_ddqn_step(precision, channels_last, fuse
         while len(t.buffer) < t.prefill_target:
             t.collect_step(random_actions=True)
     for _ in range(4):
-        b = fast.sample_batch()  # float views, read straight from the buffer (agents.unpack)
+        b = fast.sample_batch()  # float views, read straight from the buffer (agents.fast.unpack)
         loss_fast, _ = fast._step_fn(b.views, b.energy, b.action, b.reward, b.done, b.next_views, b.next_energy,
                                      b.next_land_ok)
         loss_ref = _reference_gradient_step(ref, ref.buffer.gather(b.index))
@@ -142,7 +142,7 @@ def test_gradient_step_is_the_reference_ddqn_step(precision, channels_last, fuse
 def test_fused_update_changes_nothing_but_speed():
     """A bf16 run with the fused update (its bf16 copy also acts in collection) takes the same
     actions, stores the same transitions and ends with the same parameters as one without."""
-    from agents import fused_update as fu
+    from agents.fast import fused_update as fu
     from agents.trainer import Trainer
 
     if not fu.verified():
@@ -264,11 +264,11 @@ def runs(tmp_path_factory):
     """A smoke run to the end, and the same run SIGKILLed after its first checkpoint, both started
     together (the smoke preset uses one thread each), then the killed one resumed. The reference run
     also records every 2nd training episode, so the parameter comparison shows recording changes
-    nothing of the training. Both use the `cpu` preset's numerics (bf16, channels-last, the fused
+    nothing of the training. Both use the `cpu` preset's numerics (precision auto: bf16 where native, channels-last, the fused
     update, whose bf16 weight copies are rebuilt from the checkpoint on resume)."""
     base = tmp_path_factory.mktemp("runs")
     ref, killed = base / "ref", base / "killed"
-    fast = ["--set", "precision=bf16", "--set", "channels_last=true", "--set", "fused_update=true"]
+    fast = ["--set", "precision=auto", "--set", "channels_last=true", "--set", "fused_update=true"]
     p_ref = subprocess.Popen(_cmd(*SMOKE_ARGS, *fast, "--record-every", "2", "--out", str(ref)), cwd=ROOT,
                              env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     p_kill = subprocess.Popen(_cmd(*SMOKE_ARGS, *fast, "--out", str(killed)), cwd=ROOT, env=_env(),
@@ -304,8 +304,15 @@ def test_smoke_run_writes_every_run_folder_file(runs):
     assert list((ref / "checkpoints").glob("replay_*.pt")), "the newest replay file is kept"
     cfg = json.loads((ref / "config.json").read_text())
     assert cfg["train"]["preset"] == "smoke" and cfg["train"]["world"] == "tight"
-    from agents import fused_update as fu
-    assert cfg["environment"]["fused_update"] == ("on" if fu.verified() else f"unavailable: {fu.unavailable_reason()}")
+    from agents.fast import fused_update as fu
+    from agents.fast.kernels import kernels, resolve_precision
+
+    env = cfg["environment"]
+    assert env["precision"] == resolve_precision("auto") and env["kernels"] == kernels().to_dict()
+    if env["precision"] == "bf16":
+        assert env["fused_update"] == ("on" if fu.verified() else f"unavailable: {fu.unavailable_reason()}")
+    else:  # fp32 where bf16 is not native: the fused update is a bf16 path
+        assert env["fused_update"].startswith("not applicable")
     assert cfg["network"]["trainable_parameters"] == 1_175_302
     assert "--preset smoke" in (ref / "command.txt").read_text()
     git = json.loads((ref / "git.json").read_text())
@@ -464,9 +471,16 @@ def test_bench_train_section_quick():
     assert 0 < out["collect_config"]["active_uavs_per_env"] <= 6
     # the preset's mode and the same without the fused update, in interleaved rounds
     runs = out["train_steps_per_s_runs"]
-    assert set(runs) == {"bf16_eager", "bf16_eager_without_fused_update"} and all(len(r) == 2 for r in runs.values())
-    assert out["train_steps_per_s"] == statistics.median(runs["bf16_eager"])
-    assert out["train_config"]["fused_update"] == "on" or out["train_config"]["fused_update"].startswith("unavailable")
+    from agents.fast.kernels import kernels, resolve_precision
+
+    chosen = resolve_precision("auto")
+    assert out["precision_chosen"] == chosen and out["kernels"] == kernels().to_dict()
+    main = f"{chosen}_eager"
+    assert set(runs) == ({main, f"{main}_without_fused_update"} if chosen == "bf16" else {main})
+    assert all(len(r) == 2 for r in runs.values())
+    assert out["train_steps_per_s"] == statistics.median(runs[main])
+    assert out["train_config"]["fused_update"] == "on" or out["train_config"]["fused_update"].startswith(
+        ("unavailable", "not applicable"))
     if RTN_CHECKPOINT.is_file():
         assert out["collect_agent_transitions_per_s_trained"] > 0
         assert 0 < out["collect_config_trained"]["active_uavs_per_env"] <= 6

@@ -1,12 +1,12 @@
-"""agents.unpack: replay rows straight to bf16 channels-last branch tensors, against the torch path."""
+"""agents.fast.unpack: replay rows straight to bf16 channels-last branch tensors, against the torch path."""
 import numpy as np
 import pytest
 import torch
 
-from agents import unpack
+from agents.fast import unpack
 from agents.processing import branch_to_float, process_packed, views_to_float
 from agents.replay import ReplayBuffer
-from agents.unpack import gather_float_views
+from agents.fast.unpack import gather_float_views
 
 needs_c = pytest.mark.skipif(not unpack.available(), reason=f"no C pass: {unpack.unavailable_reason()}")
 

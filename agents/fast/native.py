@@ -5,7 +5,8 @@
 ``~/.cache/rtn-explorer``), keyed by the source, the flags, the compiler's version and the CPU's
 feature flags; it returns the loaded library, or raises `NativeUnavailable` with the reason (no
 compiler, a read-only cache, a failed build). `Loop` builds one on first use and checks it against
-torch; callers keep a torch path for when it is unavailable.
+torch; callers keep a torch path for when it is unavailable (and when ``$RTN_EXPLORER_PORTABLE``
+forces the portable path).
 """
 from __future__ import annotations
 
@@ -17,6 +18,8 @@ import subprocess
 import tempfile
 from pathlib import Path
 from typing import Callable
+
+from agents.fast.kernels import PORTABLE_ENV, portable_forced
 
 __all__ = ["FLAGS", "NativeUnavailable", "build", "Loop"]
 
@@ -91,6 +94,8 @@ class Loop:
         self.error: str | None = None
 
     def lib(self) -> ctypes.CDLL | None:
+        if portable_forced():
+            return None
         if self._lib is None and self.error is None:
             try:
                 lib = build(self.name, self.source, self.functions)
@@ -108,6 +113,8 @@ class Loop:
 
     def unavailable_reason(self) -> str | None:
         """Why `available()` is False (None when it is True)."""
+        if portable_forced():
+            return f"portable path forced ({PORTABLE_ENV}=1)"
         self.lib()
         return self.error
 

@@ -6,7 +6,7 @@ adjacent), while the network flattens each branch in the paper's channels-first 
 channels-last tensor is a strided copy, and its gradient comes back channels-first, so the
 backward's ReLU and convolution then mix memory formats. `flatten_features` does the same transpose with a blocked 16 x 16 C loop and
 returns a channels-last gradient. Pure data movement: every value is the one ``flatten(1)``
-gives (tests), so nothing numeric changes. Its gain, with `agents.unpack`'s: ``python -m agents.bench
+gives (tests), so nothing numeric changes. Its gain, with `agents.fast.unpack`'s: ``python -m agents.bench
 ab --rev 2de89e6`` (results/bench/ab-session10-*.json).
 
 It applies to 16-bit CPU tensors (bf16, the `cpu` preset's precision) whose cells are evenly
@@ -19,7 +19,7 @@ import ctypes
 
 import torch
 
-from agents import native
+from agents.fast import native
 
 __all__ = ["flatten_features", "available", "unavailable_reason"]
 

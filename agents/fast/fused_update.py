@@ -13,7 +13,7 @@ The result is bit-identical to ``torch.optim.Adam(amsgrad=True, fused=True).step
 (tests/test_fused_update.py): the loop repeats torch's CPU kernels' float32 operations in their
 order, with the fused multiply-adds their build uses (including the scalar tail of the last
 ``numel % 16`` elements of each tensor), and bf16 round-to-nearest-even. It is compiled once per
-machine by `agents.native`; without a C compiler, `available()` is False and the trainer keeps the
+machine by `agents.fast.native`; without a C compiler, `available()` is False and the trainer keeps the
 unfused path.
 """
 from __future__ import annotations
@@ -24,7 +24,8 @@ import math
 import numpy as np
 import torch
 
-from agents import native
+from agents.fast import native
+from agents.fast.kernels import portable_forced
 
 __all__ = ["available", "unavailable_reason", "verified", "FusedUpdate", "C_SOURCE"]
 
@@ -93,6 +94,8 @@ def verified() -> bool:
     operations depends on its build and the CPU's vector width, so another machine may fail this
     and keep the unfused path."""
     global _verified
+    if portable_forced():
+        return False
     if _verified is None:
         _verified = False
         if available():

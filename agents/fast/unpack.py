@@ -7,7 +7,7 @@ torch passes (`agents.processing.branch_to_float`).
 `gather_float_views` reads the rows where they lie and writes the bf16 channels-last branch tensor
 directly: each value is looked up in a table that `branch_to_float` itself computed for every
 possible count (0-255) and energy (every int16), so every value is the one ``branch_to_float``
-gives, by construction (tests compare them too). Its gain, with `agents.flatten`'s: ``python -m
+gives, by construction (tests compare them too). Its gain, with `agents.fast.flatten`'s: ``python -m
 agents.bench ab --rev 2de89e6`` (results/bench/ab-session10-*.json).
 
 It applies to 16-bit output (bf16, the `cpu` preset's precision) in channels-last on the CPU; any
@@ -20,7 +20,7 @@ import ctypes
 
 import torch
 
-from agents import native
+from agents.fast import native
 from agents.processing import ENERGY_CHANNEL, ENERGY_SCALE, branch_to_float
 
 __all__ = ["gather_float_views", "available", "unavailable_reason"]
