@@ -4,7 +4,7 @@ VENV := .venv
 PYTHON := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: install test test-all bench params clean replay
+.PHONY: install test test-portable test-all bench params clean replay
 
 # Reproduction targets: table2 fig3 fig4 fig5 reproduce thresholds check-thresholds train-*.
 include mk/reproduce.mk
@@ -16,8 +16,17 @@ $(STAMP): requirements.txt pyproject.toml
 	$(VENV)/bin/pip install -q -r requirements.txt
 	touch $(STAMP)
 
+# The tests of the kernel choice, the network and the policy again with the portable path forced
+# (RTN_EXPLORER_PORTABLE=1): a CPU with AVX-512/AMX also exercises what an AVX2-only CPU runs.
+PORTABLE_TESTS := tests/test_kernels.py tests/test_network.py tests/test_flatten.py tests/test_unpack.py \
+	tests/test_fused_update.py tests/test_agent_policy.py tests/test_action_mask.py
+
 test: $(STAMP)
 	$(PYTHON) -m pytest -q
+	RTN_EXPLORER_PORTABLE=1 $(PYTHON) -m pytest -q $(PORTABLE_TESTS)
+
+test-portable: $(STAMP)
+	RTN_EXPLORER_PORTABLE=1 $(PYTHON) -m pytest -q $(PORTABLE_TESTS)
 
 test-all: $(STAMP)
 	$(PYTHON) -m pytest -q -m ""

@@ -118,18 +118,20 @@ def main_train(argv=None) -> int:
     from agents.trainer import continue_from_policy, resume, train
 
     if args.continue_from is not None:
-        given = _fixed_flags_given(args, ("preset", "variant", "penalty", "difficulty", "world", "seed",
-                                          "record_every", "resume"))
+        given = [g for g in _fixed_flags_given(args, ("preset", "variant", "penalty", "difficulty", "world",
+                                                      "seed", "record_every", "resume")) if g != "--set"]
         if given:
             print(f"error: --continue-from continues the run with its recorded config; {', '.join(given)} cannot "
-                  "be given (only --out, --steps, --device, --threads, --no-progress)", file=sys.stderr)
+                  "be given (only --out, --steps, --set of recipe fields, --device, --threads, --no-progress)",
+                  file=sys.stderr)
             return 2
         if args.out is None:
             print("error: --continue-from needs --out (the new run folder)", file=sys.stderr)
             return 2
         try:
             out = continue_from_policy(args.continue_from, args.out, total_gradient_steps=args.steps,
-                                       progress=progress, device=args.device, threads=args.threads, argv=argv)
+                                       progress=progress, device=args.device, threads=args.threads, argv=argv,
+                                       overrides=parse_overrides(args.overrides))
         except (CheckpointError, FileExistsError, ValueError) as err:
             print(f"error: {err}", file=sys.stderr)
             return 2

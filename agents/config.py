@@ -77,6 +77,16 @@ class TrainConfig:
     """Length of the run in gradient steps (the paper's N_max training steps) [paper]."""
     temperature: float = 0.1
     """beta of the soft-max behaviour policy over Q/beta (Eq. 28) [paper]."""
+    temperature_final: float = 0.0
+    """0: beta stays `temperature` all run [paper]. > 0: beta falls geometrically from `temperature` to
+    this value over gradient steps [temperature_decay_start, temperature_decay_start +
+    temperature_decay_steps] and stays there: the behaviour policy moves toward the greedy policy
+    that evaluation may use, so the agent learns from (and pays for) its own near-greedy loops
+    [choice; `temperature_at`]."""
+    temperature_decay_start: int = 0
+    """Gradient step at which the temperature schedule starts (a continued run's first step, say)."""
+    temperature_decay_steps: int = 0
+    """Length of the schedule in gradient steps (0 with temperature_final > 0: a step change)."""
     prefill_fraction: float = 0.5
     """Before the first gradient step the buffer is filled with transitions of uniformly random
     actions until it holds prefill_fraction * buffer_size transitions [ancestor]."""
@@ -182,8 +192,20 @@ class TrainConfig:
             raise ValueError(f"tau={self.tau} must be in (0, 1]")
         if self.temperature <= 0:
             raise ValueError(f"temperature={self.temperature} must be > 0")
+        if self.temperature_final < 0 or self.temperature_decay_start < 0 or self.temperature_decay_steps < 0:
+            raise ValueError("temperature_final, temperature_decay_start and temperature_decay_steps must be >= 0 "
+                             f"(got {self.temperature_final}, {self.temperature_decay_start}, "
+                             f"{self.temperature_decay_steps})")
         if self.eval_episodes < 0 or self.eval_interval < 0 or self.threads < 0:
             raise ValueError("eval_episodes, eval_interval and threads must be >= 0")
+
+    def temperature_at(self, grad_step: int) -> float:
+        """beta of the behaviour policy (Eq. 28) at gradient step `grad_step` (the schedule above)."""
+        if self.temperature_final <= 0 or grad_step <= self.temperature_decay_start:
+            return self.temperature
+        frac = 1.0 if self.temperature_decay_steps == 0 else min(
+            1.0, (grad_step - self.temperature_decay_start) / self.temperature_decay_steps)
+        return self.temperature * (self.temperature_final / self.temperature) ** frac
 
     def to_dict(self) -> dict:
         """JSON-able dict of every field (difficulty as a list)."""

@@ -22,12 +22,13 @@ from agents.fast.fused_q import fused_available, fused_q
 from agents.fast.kernels import kernels, resolve_precision
 from agents.network import QNetwork, params_of, q_with_params
 from benchmark.env.state import Action
+from benchmark.policy import ActionSelection
 from agents.processing import (DEFAULT_GLOBAL_CELL, DEFAULT_LOCAL_SIZE, ENERGY_SCALE, PackedView, process_packed,
                                quantize_maps, views_to_float)
 
 __all__ = ["RTNPolicy", "resolve_device", "autocast", "pack_active", "landing_available", "mask_unavailable", "LAND",
            "batched_q", "softmax_policy", "acting_copy", "sync_acting_copy",
-           "sample_actions", "world_energy_scale"]
+           "sample_actions", "select_actions", "episode_uniforms", "world_energy_scale"]
 
 
 def world_energy_scale(world) -> int:
@@ -161,12 +162,44 @@ def softmax_policy(q: torch.Tensor, temperature: float) -> torch.Tensor:
     return torch.softmax(q.double() / temperature, dim=-1)
 
 
-def sample_actions(probs: torch.Tensor | np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """One action per row of probs [k, A], by inverse CDF with one uniform draw per row from `rng`."""
+def sample_actions(probs: torch.Tensor | np.ndarray, rng: np.random.Generator | None = None, *,
+                   u: np.ndarray | None = None) -> np.ndarray:
+    """One action per row of probs [k, A], by inverse CDF with one uniform draw per row: from `rng`,
+    or the given uniforms u [k] in [0, 1)."""
     p = probs.numpy() if isinstance(probs, torch.Tensor) else np.asarray(probs)
     cdf = np.cumsum(p, axis=1)
-    u = rng.random(len(p)) * cdf[:, -1]
+    u = (rng.random(len(p)) if u is None else np.asarray(u, dtype=np.float64)) * cdf[:, -1]
     return np.minimum((cdf <= u[:, None]).sum(axis=1), p.shape[1] - 1).astype(np.int64)
+
+
+def episode_uniforms(seed: int, state, envs: np.ndarray, uavs: np.ndarray, draws: int = 1) -> np.ndarray:
+    """[k, draws] uniforms in [0, 1) for UAV (envs[i], uavs[i]) at its environment's current step, from
+    a stream keyed by (seed, episode id, step): the same numbers whatever the batch (episode ids
+    are global in the seeded stream)."""
+    out = np.empty((len(envs), draws))
+    slots = int(state.present.shape[1])
+    for e in np.unique(envs):
+        rows = np.flatnonzero(envs == e)
+        g = np.random.default_rng([int(seed), int(state.episode_id[e]), int(state.t[e])])
+        out[rows] = g.random((slots, draws))[uavs[rows]]
+    return out
+
+
+def select_actions(q: torch.Tensor, selection: ActionSelection, land_ok: np.ndarray | None,
+                   uniforms: np.ndarray | None = None) -> np.ndarray:
+    """Actions [k] from Q-values q [k, A] (Q(land) already -inf where land is unavailable, if masked):
+    argmax, an Eq. 28 sample, or epsilon-greedy over the available actions (land_ok [k] or None: all
+    six). uniforms [k, 2]: the draws of sampled kinds (`episode_uniforms`)."""
+    if selection.kind == "greedy":
+        return q.argmax(dim=1).numpy()
+    if selection.kind == "softmax":
+        return sample_actions(softmax_policy(q, selection.parameter), u=uniforms[:, 0])
+    avail = np.ones(tuple(q.shape), dtype=np.float64)
+    if land_ok is not None:
+        avail[:, LAND] = land_ok
+    explore = uniforms[:, 0] < selection.parameter
+    return np.where(explore, sample_actions(avail / avail.sum(1, keepdims=True), u=uniforms[:, 1]),
+                    q.argmax(dim=1).numpy())
 
 
 class RTNPolicy:
@@ -176,14 +209,15 @@ class RTNPolicy:
         net: a `QNetwork`. config: the training config (TrainConfig or its dict). device: where the
         network runs ("auto": CUDA when available). precision: "fp32", "bf16" or "auto": the
         precision the network was trained with where that is native here, else fp32 (bf16 weights
-        widen to fp32 exactly; `agents.fast.kernels`). greedy: argmax, else the soft-max policy of Eq. 28
-        with `temperature` (default: the config's) sampled with `seed`. meta: extra `describe()` fields.
+        widen to fp32 exactly; `agents.fast.kernels`). action_selection: `benchmark.policy.ActionSelection`
+        or its text ("greedy", "softmax:0.1", "epsilon:0.05"); sampled kinds draw from streams keyed by
+        (`seed`, episode id, step). meta: extra `describe()` fields.
     """
 
     name = "rtn"
 
     def __init__(self, net: QNetwork, config, *, device: str | torch.device = "auto", precision: str = "auto",
-                 greedy: bool = True, temperature: float | None = None, seed: int = 0, meta: dict | None = None,
+                 action_selection: ActionSelection | str = "greedy", seed: int = 0, meta: dict | None = None,
                  channels_last: bool | None = None, pad: int | None = None, energy_scale: int | None = None):
         cfg = config.to_dict() if hasattr(config, "to_dict") else dict(config)
         self.config = cfg
@@ -208,9 +242,8 @@ class RTNPolicy:
             self.net = self.net.to(memory_format=torch.channels_last)
         # bf16: act with a bf16 copy of the weights as they are now (same Q-values, no per-forward casts)
         self._acting = acting_copy(self.net, self.precision)
-        self.greedy = greedy
-        self.temperature = float(cfg.get("temperature", 0.1) if temperature is None else temperature)
-        self.rng = np.random.default_rng(seed)
+        self.action_selection = ActionSelection.parse(action_selection)
+        self.seed = int(seed)
         self.meta = dict(meta or {})
 
     @classmethod
@@ -258,17 +291,18 @@ class RTNPolicy:
         return envs, uavs, q
 
     def act(self, state, obs) -> np.ndarray:
-        """Actions [E, U] int64: argmax Q (or a soft-max sample) for every active UAV, 0 elsewhere."""
+        """Actions [E, U] int64 by `action_selection` for every active UAV, 0 elsewhere."""
         e, u = obs.active.shape
         actions = np.zeros((e, u), dtype=np.int64)
         envs, uavs, q = self.q_values(obs)
-        if len(envs) and self.config.get("action_mask", False):  # Eq. 5: land only on the landing zone
-            q = mask_unavailable(q, torch.from_numpy(landing_available(obs, envs, uavs)))
-        if len(envs):
-            if self.greedy:
-                actions[envs, uavs] = q.argmax(dim=1).numpy()
-            else:
-                actions[envs, uavs] = sample_actions(softmax_policy(q, self.temperature), self.rng)
+        if not len(envs):
+            return actions
+        land_ok = None
+        if self.config.get("action_mask", False):  # Eq. 5: land only on the landing zone
+            land_ok = landing_available(obs, envs, uavs)
+            q = mask_unavailable(q, torch.from_numpy(land_ok))
+        draws = episode_uniforms(self.seed, state, envs, uavs, 2) if self.action_selection.sampled else None
+        actions[envs, uavs] = select_actions(q, self.action_selection, land_ok, draws)
         return actions
 
     def describe(self) -> dict:
@@ -282,7 +316,8 @@ class RTNPolicy:
             "preset": cfg.get("preset"),
             "gradient_steps": self.meta.get("gradient_steps"),
             "checkpoint_sha256": self.meta.get("checkpoint_sha256"),
-            "greedy": self.greedy,
+            "action_selection": str(self.action_selection),
+            "seed": self.seed,
             "precision": self.precision,
             "kernels": kernels().to_dict() if self.device.type == "cpu" else {"device": str(self.device)},
         }

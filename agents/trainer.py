@@ -34,6 +34,7 @@ prefill level; from then on the run differs from an uninterrupted one.
 from __future__ import annotations
 
 import collections
+import contextlib
 import copy
 import csv
 import datetime as _dt
@@ -58,7 +59,7 @@ from agents.checkpoint import (REPLAY_FORMAT, TRAIN_FORMAT, CheckpointError, che
 from agents.fast import fused_update
 from agents.config import TrainConfig, config_from_dict
 from agents.fast.fused_q import fused_available, fused_q
-from agents.fast.kernels import kernels, resolve_precision
+from agents.fast.kernels import bf16_native, kernels, resolve_precision
 from agents.network import QNetwork, cast_params, count_parameters, q_with_params
 from agents.policy import (LAND, RTNPolicy, acting_copy, batched_q, landing_available, mask_unavailable,
                            pack_active, resolve_device, sample_actions, softmax_policy, sync_acting_copy,
@@ -248,6 +249,10 @@ class Trainer:
         self.device = resolve_device(cfg.device)
         self.precision = resolve_precision(cfg.precision, self.device)  # "auto": bf16 where native here
         self.step_dtype = torch.bfloat16 if self.precision == "bf16" else torch.float32  # the gradient step's arithmetic
+        if self.precision == "bf16" and not bf16_native(self.device):
+            print(f"warning: precision bf16 is not native here ({kernels().reasons.get('fused_bf16')}); it runs "
+                  "emulated and slowly. precision=auto (--set precision=auto) runs fp32 on this machine.",
+                  file=sys.stderr)
 
         # --- world and environments: team size in [2, 6] and energy in [400, 450] per episode come
         # from the world (num_uavs=None); the training stream is seed + env_seed_offset.
@@ -347,7 +352,7 @@ class Trainer:
                           max_rows=cfg.num_envs * self.num_uavs, params=weights)
             if land_ok is not None:
                 q = mask_unavailable(q, torch.from_numpy(land_ok))
-            actions = sample_actions(softmax_policy(q, cfg.temperature), self.policy_rng)
+            actions = sample_actions(softmax_policy(q, cfg.temperature_at(self.grad_steps)), self.policy_rng)
         full = np.zeros((cfg.num_envs, self.num_uavs), dtype=np.int64)
         full[envs, uavs] = actions
         prev = self.env.state
@@ -659,10 +664,13 @@ def _sub_seed(seed: int, stream: int) -> np.random.SeedSequence:
 
 
 def refuse_existing_run(run_dir: str | Path) -> None:
-    """FileExistsError if `run_dir` already holds a run (a checkpoint or metrics.csv)."""
+    """FileExistsError if `run_dir` already holds a run (a checkpoint or metrics.csv), or anything else:
+    a new run goes into a new or empty folder."""
     run_dir = Path(run_dir)
     if checkpoint_paths(run_dir) or (run_dir / "metrics.csv").exists():
         raise FileExistsError(f"run folder {run_dir} already holds a run; use --resume {run_dir} or another --out")
+    if run_dir.exists() and (not run_dir.is_dir() or any(run_dir.iterdir())):
+        raise FileExistsError(f"--out {run_dir} is not an empty folder and holds no run; give a new or empty folder")
 
 
 def _run_changes(total_gradient_steps: int | None, device: str | None, threads: int | None) -> dict:
@@ -730,10 +738,28 @@ def train(cfg: TrainConfig, run_dir: str | Path | None = None, progress: bool | 
     run_dir = Path(run_dir) if run_dir is not None else default_run_dir(cfg)
     folder = RunFolder(run_dir)
     refuse_existing_run(run_dir)
-    trainer = Trainer(cfg, run_dir, progress)
-    folder.create(cfg, trainer, argv)
-    trainer.run()
+    with _removed_unless_checkpointed(run_dir):
+        trainer = Trainer(cfg, run_dir, progress)
+        folder.create(cfg, trainer, argv)
+        trainer.run()
     return run_dir
+
+
+@contextlib.contextmanager
+def _removed_unless_checkpointed(run_dir: Path):
+    """A run that fails (or is interrupted) before its first checkpoint leaves no folder that
+    `--resume` could not start from: the new or empty `run_dir` is removed again."""
+    existed = run_dir.exists()
+    try:
+        yield
+    except BaseException:
+        if run_dir.is_dir() and not checkpoint_paths(run_dir):
+            if not existed:
+                shutil.rmtree(run_dir)
+            else:
+                for p in run_dir.iterdir():
+                    shutil.rmtree(p) if p.is_dir() else p.unlink()
+        raise
 
 
 def resume(run_dir: str | Path, total_gradient_steps: int | None = None, progress: bool | None = None,
@@ -775,9 +801,13 @@ episode ids inside what the MCAP recorder can encode (benchmark.recording.MAX_EP
 runs continued in session 7 were started by the first version of this function, with 2**40."""
 
 
+#: TrainConfig fields a continued run cannot change: the problem and the network.
+CONTINUE_FIXED = ("variant", "penalty", "difficulty", "world", "global_cell", "local_size", "env_first_episode")
+
+
 def continue_from_policy(published_dir: str | Path, run_dir: str | Path, total_gradient_steps: int | None = None,
                          progress: bool | None = None, device: str | None = None, threads: int | None = None,
-                         argv=None) -> Path:
+                         argv=None, overrides: dict | None = None) -> Path:
     """Continue a published run (`publish_run`'s folder: agent.pt + its run record) into a new run folder,
     when its training checkpoint and replay buffer are gone. Inexact by construction:
 
@@ -789,6 +819,9 @@ def continue_from_policy(published_dir: str | Path, run_dir: str | Path, total_g
     (the environments start fresh episodes from an episode range no run reaches: env_first_episode +=
     CONTINUE_EPISODE_OFFSET, so no map of the earlier training is replayed). config.json's "resumes" records all of this.
     The new folder is an ordinary run folder: `--resume` and `publish` work on it.
+
+    overrides: recipe fields to change for the continuation (e.g. a temperature schedule); the fields
+    that define the problem or the network (`CONTINUE_FIXED`) cannot change.
     """
     from agents.checkpoint import POLICY_FORMAT, file_sha256
 
@@ -799,7 +832,11 @@ def continue_from_policy(published_dir: str | Path, run_dir: str | Path, total_g
     refuse_existing_run(run_dir)
     body = load_checkpoint(agent, POLICY_FORMAT)
     cfg = config_from_dict(body["config"])
-    changes = _run_changes(total_gradient_steps, device, threads)
+    fixed = sorted(set(overrides or {}) & set(CONTINUE_FIXED))
+    if fixed:
+        raise ValueError(f"a continued run keeps its problem and network: {', '.join(fixed)} cannot be changed "
+                         f"(fixed: {', '.join(CONTINUE_FIXED)})")
+    changes = {**(overrides or {}), **_run_changes(total_gradient_steps, device, threads)}
     changes["env_first_episode"] = cfg.env_first_episode + CONTINUE_EPISODE_OFFSET
     cfg = replace(cfg, **changes)
     c = body["counters"]
@@ -808,45 +845,46 @@ def continue_from_policy(published_dir: str | Path, run_dir: str | Path, total_g
         raise ValueError(f"the export is at gradient step {step}, already at total_gradient_steps="
                          f"{cfg.total_gradient_steps}; pass a larger --steps")
 
-    trainer = Trainer(cfg, run_dir, progress)
-    check_same_network(network_info(trainer.online), body["network"], agent)
-    weights = {k: v.to(torch.float32) for k, v in body["online"].items()}
-    trainer.online.load_state_dict(weights)
-    trainer.target.load_state_dict(trainer.online.state_dict())
-    trainer.grad_steps, trainer.env_steps = step, int(c["env_steps"])
-    trainer.transitions, trainer.episodes = int(c["transitions"]), int(c["episodes"])
-    trainer.last_log = trainer.last_ckpt = trainer.last_eval = step
-    # fresh, distinct random streams (the recorded ones are not in an export); the environments
-    # already start at cfg.env_first_episode
-    trainer.policy_rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 1, step]))
-    trainer.buffer.rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 2, step]))
-    torch.manual_seed(cfg.seed + step)
+    with _removed_unless_checkpointed(run_dir):
+        trainer = Trainer(cfg, run_dir, progress)
+        check_same_network(network_info(trainer.online), body["network"], agent)
+        weights = {k: v.to(torch.float32) for k, v in body["online"].items()}
+        trainer.online.load_state_dict(weights)
+        trainer.target.load_state_dict(trainer.online.state_dict())
+        trainer.grad_steps, trainer.env_steps = step, int(c["env_steps"])
+        trainer.transitions, trainer.episodes = int(c["transitions"]), int(c["episodes"])
+        trainer.last_log = trainer.last_ckpt = trainer.last_eval = step
+        # fresh, distinct random streams (the recorded ones are not in an export); the environments
+        # already start at cfg.env_first_episode
+        trainer.policy_rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 1, step]))
+        trainer.buffer.rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 2, step]))
+        torch.manual_seed(cfg.seed + step)
 
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "checkpoints").mkdir(exist_ok=True)
-    for name in ("metrics.csv", "eval.csv"):
-        if (src / name).is_file():
-            shutil.copyfile(src / name, run_dir / name)
-            _truncate_csv(run_dir / name, step)
-    rows = _read_rows(run_dir / "metrics.csv")  # truncated to `step` above
-    trainer.elapsed = float(rows[-1]["wall_s"]) if rows else 0.0
-    if (src / "git.json").is_file():
-        shutil.copyfile(src / "git.json", run_dir / "git.json")  # the commit the run started from
-    prev = []
-    if (src / "run.json").is_file():
-        prev = json.loads((src / "run.json").read_text()).get("resumes", [])
-    prev.append({"from_policy_export": str(agent), "export_sha256": file_sha256(agent), "grad_step": step,
-                 "weights_dtype": body.get("weights_dtype"), "source_checkpoint": body.get("source_checkpoint"),
-                 "at": _dt.datetime.now().isoformat(timespec="seconds"), "changes": changes, "git": git_info(),
-                 "replay_restored": False, "optimizer_restored": False, "target_restored": False,
-                 "rng_restored": False, "environments": f"fresh episodes from env_first_episode {cfg.env_first_episode}"})
-    RunFolder(run_dir).write_config(cfg, trainer, prev)
-    with open(run_dir / "command.txt", "w") as f:
-        if (src / "command.txt").is_file():
-            f.write((src / "command.txt").read_text())
-        f.write(f"# continued at gradient step {step} from the policy export {agent} (optimizer, target, "
-                f"replay and RNG states not restored):\n{_command_line(argv)}\n")
-    trainer.run()
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "checkpoints").mkdir(exist_ok=True)
+        for name in ("metrics.csv", "eval.csv"):
+            if (src / name).is_file():
+                shutil.copyfile(src / name, run_dir / name)
+                _truncate_csv(run_dir / name, step)
+        rows = _read_rows(run_dir / "metrics.csv")  # truncated to `step` above
+        trainer.elapsed = float(rows[-1]["wall_s"]) if rows else 0.0
+        if (src / "git.json").is_file():
+            shutil.copyfile(src / "git.json", run_dir / "git.json")  # the commit the run started from
+        prev = []
+        if (src / "run.json").is_file():
+            prev = json.loads((src / "run.json").read_text()).get("resumes", [])
+        prev.append({"from_policy_export": str(agent), "export_sha256": file_sha256(agent), "grad_step": step,
+                     "weights_dtype": body.get("weights_dtype"), "source_checkpoint": body.get("source_checkpoint"),
+                     "at": _dt.datetime.now().isoformat(timespec="seconds"), "changes": changes, "git": git_info(),
+                     "replay_restored": False, "optimizer_restored": False, "target_restored": False,
+                     "rng_restored": False, "environments": f"fresh episodes from env_first_episode {cfg.env_first_episode}"})
+        RunFolder(run_dir).write_config(cfg, trainer, prev)
+        with open(run_dir / "command.txt", "w") as f:
+            if (src / "command.txt").is_file():
+                f.write((src / "command.txt").read_text())
+            f.write(f"# continued at gradient step {step} from the policy export {agent} (optimizer, target, "
+                    f"replay and RNG states not restored):\n{_command_line(argv)}\n")
+        trainer.run()
     return run_dir
 
 

@@ -123,4 +123,5 @@ class HalfEnergyReturn:
         inner = self.inner.describe()
         return {"name": self.name, "variant": inner.get("variant") or inner.get("name", ""),
                 "checkpoint_sha256": inner.get("checkpoint_sha256", ""), "land_on": self.land_on,
+                "action_selection": inner.get("action_selection", ""),
                 "inner": inner}

@@ -28,9 +28,9 @@ from .stats import bootstrap_mean_ci, wilson_ci
 METRIC_COLUMNS = ("exploration_rate", "coverage_all", "returned", "launched", "crashed", "steps",
                   "safety_interventions", "energy_left_at_landing", "penalty_paid")
 COLUMNS = ("policy", "variant", "penalty", "difficulty", "world", "uavs", "seed", "episode",
-           *METRIC_COLUMNS, "checkpoint_sha256")
+           *METRIC_COLUMNS, "checkpoint_sha256", "action_selection")
 """Columns of the per-episode table, in order."""
-GROUP_COLUMNS = ("policy", "variant", "world", "penalty", "difficulty", "uavs")
+GROUP_COLUMNS = ("policy", "variant", "action_selection", "world", "penalty", "difficulty", "uavs")
 """A summary row per distinct value of these columns (one table cell)."""
 
 
@@ -45,12 +45,31 @@ class _NullBar:
         pass
 
 
+class _LogLines:
+    """A file for tqdm that turns its carriage-return redraws into one line each (readable in a log)."""
+
+    def __init__(self, stream):
+        self.stream = stream
+
+    def write(self, text: str) -> None:
+        text = text.replace("\r", "").rstrip()
+        if text:
+            self.stream.write(text + "\n")
+
+    def flush(self) -> None:
+        self.stream.flush()
+
+
 def _progress_bar(total: int, desc: str, enabled: bool):
-    """A tqdm bar on stderr when enabled and stderr is a terminal, else a no-op."""
-    if not enabled or not sys.stderr.isatty():
+    """A tqdm bar on stderr when enabled (unit: episode steps, see `run_episodes`): redrawn on a
+    terminal, else a line every 10 s; a no-op when disabled."""
+    if not enabled:
         return _NullBar()
     from tqdm import tqdm
-    return tqdm(total=total, desc=desc, unit="ep", leave=False)
+    if sys.stderr.isatty():
+        return tqdm(total=total, desc=desc, unit="step", unit_scale=True, leave=False)
+    return tqdm(total=total, desc=desc, unit="step", unit_scale=True, file=_LogLines(sys.stderr), mininterval=10,
+                ascii=True, ncols=100)
 
 
 def run_episodes(policy: Policy, episodes, config: WorldConfig, recorder=None, bar=None):
@@ -58,8 +77,11 @@ def run_episodes(policy: Policy, episodes, config: WorldConfig, recorder=None, b
 
     Returns (final EnvState [E], metrics: name -> [E] array of `episode_metrics`). `recorder`, if given,
     gets begin(state, envs), step(prev, new, result, envs running during the step) and
-    end(final, envs, metrics). `bar` (tqdm-like) is advanced by the episodes finishing.
+    end(final, envs, metrics). `bar` (tqdm-like) counts episode steps: one per running episode per
+    step, and an ended episode's unused steps up to the world's longest episode (`max_steps`), so each
+    episode adds exactly `max_steps`.
     """
+    horizon = max_steps(config)
     state = reset(episodes, config)
     envs = np.arange(state.num_envs)
     policy.begin(state, envs)
@@ -76,11 +98,15 @@ def run_episodes(policy: Policy, episodes, config: WorldConfig, recorder=None, b
             if ended.size:  # summarise (and flush) every episode as soon as it ends
                 recorder.end(new_state, ended, {k: v[ended] for k, v in episode_metrics(new_state).items()})
         if bar is not None:
-            bar.update(int(result.done[running].sum()))
-            if int(new_state.t.max()) % 25 == 0:
-                bar.set_postfix_str(f"step {int(new_state.t.max())}", refresh=False)
+            ended = running[result.done[running]]
+            bar.update(len(running) + int(np.maximum(horizon - new_state.t[ended], 0).sum()))
         state, done = new_state, result.done
     return state, episode_metrics(state)
+
+
+def max_steps(config: WorldConfig) -> int:
+    """The longest an episode of `config` can last: its largest initial energy, one unit a step."""
+    return int(config.energy_range[1])
 
 
 def _world_config(world, penalty: str) -> tuple[str, WorldConfig]:
@@ -120,9 +146,10 @@ def evaluate(policy: Policy, *, uavs=(2, 3, 4, 5, 6), episodes: int = 100, seed:
     name = str(info.get("name", getattr(policy, "name", "")))
     meta = {"policy": name, "variant": str(info.get("variant", "") or ""), "penalty": penalty,
             "difficulty": f"{d[0]},{d[1]}", "world": world_name, "seed": int(seed),
-            "checkpoint_sha256": str(info.get("checkpoint_sha256", "") or "")}
+            "checkpoint_sha256": str(info.get("checkpoint_sha256", "") or ""),
+            "action_selection": str(info.get("action_selection", "") or "")}  # "" for a rule-based policy
     frames = []
-    bar = _progress_bar(len(counts) * int(episodes), f"evaluate {name}", progress)
+    bar = _progress_bar(len(counts) * int(episodes) * max_steps(config), f"evaluate {name}", progress)
     try:
         for n in counts:
             rec, own = recorder, False
@@ -169,7 +196,7 @@ def summarize(df: pd.DataFrame, confidence: float = 0.95, n_resamples: int = 999
 def format_summary(summary: pd.DataFrame) -> str:
     """The summary as a text table with percentages and intervals."""
     shown = [c for c in GROUP_COLUMNS if c in summary.columns
-             and not (c == "variant" and not summary[c].fillna("").astype(str).str.len().any())]
+             and not (c in ("variant", "action_selection") and not summary[c].fillna("").astype(str).str.len().any())]
     out = summary[shown + ["episodes"]].copy()
     out["exploration %"] = [f"{100 * m:.2f} [{100 * lo:.2f}, {100 * hi:.2f}]"
                             for m, lo, hi in summary[["exploration", "exploration_lo", "exploration_hi"]].to_numpy()]
@@ -187,8 +214,11 @@ def _parser() -> argparse.ArgumentParser:
     from .registry import POLICY_NAMES
     p = argparse.ArgumentParser(prog="python -m benchmark evaluate", description=__doc__.splitlines()[0])
     p.add_argument("--policy", required=True, help=f"policy name: {', '.join(POLICY_NAMES)}")
-    p.add_argument("--checkpoint", default=None, help="checkpoint file (rtn, half_energy_return)")
-    p.add_argument("--inner", default="rtn", help="inner policy of half_energy_return (default rtn)")
+    p.add_argument("--checkpoint", default=None, help="checkpoint file (rtn, half_energy_return with inner rtn)")
+    p.add_argument("--inner", default=None, help="inner policy of half_energy_return (default rtn)")
+    p.add_argument("--action-selection", default=None, metavar="SEL",
+                   help="how a learned policy picks actions from Q: greedy (default), softmax:BETA (Eq. 28; "
+                        "softmax = softmax:0.1) or epsilon:EPS (epsilon = epsilon:0.05); seeded by --seed")
     p.add_argument("--uavs", type=int, nargs="+", default=[2, 3, 4, 5, 6], help="UAV counts (1..6)")
     p.add_argument("--episodes", type=int, default=100, help="episodes per UAV count (> 0)")
     p.add_argument("--seed", type=int, default=0, help="episode stream seed (>= 0)")
@@ -199,6 +229,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default="auto", help=f"torch device for learned policies: {', '.join(DEVICES)}")
     p.add_argument("--batch-size", type=int, default=256, help="episodes run together (> 0)")
     p.add_argument("--out", default=None, help="per-episode CSV path (a <stem>_summary.csv is written beside it)")
+    p.add_argument("--force", action="store_true", help="overwrite an existing --out file and its summary")
     p.add_argument("--record", default=None, metavar="DIR", help="write MCAP recordings <policy>_uavs<n>.mcap here")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
@@ -225,7 +256,11 @@ def main_evaluate(argv=None) -> int:
     args = parser.parse_args(argv)
     # Validate everything before any work.
     _check_choice(parser, "--policy", args.policy, POLICY_NAMES)
-    _check_choice(parser, "--inner", args.inner, [n for n in POLICY_NAMES if n != "half_energy_return"])
+    if args.inner is not None:
+        if args.policy != "half_energy_return":
+            parser.error(f"--inner is an option of --policy half_energy_return, not of {args.policy}")
+        _check_choice(parser, "--inner", args.inner, [n for n in POLICY_NAMES if n != "half_energy_return"])
+    inner = args.inner or "rtn"
     _check_choice(parser, "--penalty", args.penalty, PENALTIES)
     _check_choice(parser, "--world", args.world, tuple(WORLD_PRESETS))
     config = world_preset(args.world, args.penalty)
@@ -246,6 +281,9 @@ def main_evaluate(argv=None) -> int:
             parser.error(f"--out={args.out!r} is a directory; give a CSV file path")
         _writable_dir(parser, "--out", out.parent if str(out.parent) else Path("."))
         summary_out = out.with_name(f"{out.stem}_summary.csv")
+        existing = [str(f) for f in (out, summary_out) if f.exists()]
+        if existing and not args.force:
+            parser.error(f"--out: {', '.join(existing)} already exist(s); pass --force to overwrite")
     recorder = None
     if args.record is not None:
         try:
@@ -259,7 +297,7 @@ def main_evaluate(argv=None) -> int:
             return Recorder(record_dir / f"{_name}_uavs{n}.mcap", metadata)
     try:
         policy = make_policy(args.policy, checkpoint=args.checkpoint, device=args.device, world_config=config,
-                             seed=args.seed, inner=args.inner)
+                             seed=args.seed, inner=inner, action_selection=args.action_selection)
     except (ValueError, ImportError, OSError, RuntimeError) as err:  # RuntimeError: e.g. a bad checkpoint
         parser.error(f"--policy {args.policy}: {err}")
 

@@ -2,23 +2,36 @@
 from __future__ import annotations
 
 from .env import WorldConfig
-from .policy import Policy
+from .policy import ActionSelection, Policy
 
 POLICY_NAMES = ("rtn", "half_energy_return", "frontier", "random")
 """Names accepted by `make_policy` and `python -m benchmark evaluate --policy`."""
 
 
+#: The policies that learn Q-values and so take a checkpoint and an action selection.
+LEARNED = ("rtn",)
+
+
 def make_policy(name: str, *, checkpoint=None, device: str = "auto", world_config: WorldConfig | None = None,
-                seed: int = 0, inner: str = "rtn") -> Policy:
+                seed: int = 0, inner: str = "rtn", action_selection: str | ActionSelection | None = None) -> Policy:
     """Build the policy `name` (one of POLICY_NAMES).
 
     checkpoint: required by `rtn` and by `half_energy_return` with the `rtn` inner policy.
     device: torch device of learned policies (auto, cpu, cuda). world_config: the world the policy
     will act in (baselines check it). seed: RNG seed of stochastic policies. inner: the policy that
     `half_energy_return` runs until half energy (default `rtn`, the paper's Fig. 3 baseline).
+    action_selection: of a learned policy (`ActionSelection` or its text; default greedy), seeded by `seed`.
+    A checkpoint or an action selection given to a policy that does not use it is an error.
     """
     if name not in POLICY_NAMES:
         raise ValueError(f"policy={name!r} is not valid; allowed values: {', '.join(POLICY_NAMES)}")
+    learned = name in LEARNED or (name == "half_energy_return" and inner in LEARNED)
+    if not learned:
+        unused = [flag for flag, v in (("checkpoint", checkpoint), ("action_selection", action_selection)) if v is not None]
+        if unused:
+            what = name if name != "half_energy_return" else f"half_energy_return with inner {inner!r}"
+            raise ValueError(f"policy {what} does not use {' or '.join(unused)} (only {', '.join(LEARNED)} does)")
+    selection = ActionSelection.parse(action_selection or "greedy")
     if name == "random":
         from baselines.random_policy import RandomPolicy
         return RandomPolicy(seed)
@@ -32,11 +45,11 @@ def make_policy(name: str, *, checkpoint=None, device: str = "auto", world_confi
             from agents.policy import RTNPolicy
         except ImportError as err:
             raise ImportError(f"policy 'rtn' needs agents.policy.RTNPolicy, which cannot be imported: {err}") from err
-        return RTNPolicy.from_checkpoint(checkpoint, device=device)
+        return RTNPolicy.from_checkpoint(checkpoint, device=device, action_selection=selection, seed=seed)
     # half_energy_return
     if inner == "half_energy_return" or inner not in POLICY_NAMES:
         allowed = [n for n in POLICY_NAMES if n != "half_energy_return"]
         raise ValueError(f"inner={inner!r} is not valid; allowed values: {', '.join(allowed)}")
     from baselines.half_energy import HalfEnergyReturn
-    return HalfEnergyReturn(inner=make_policy(inner, checkpoint=checkpoint, device=device,
-                                              world_config=world_config, seed=seed))
+    return HalfEnergyReturn(inner=make_policy(inner, checkpoint=checkpoint, device=device, world_config=world_config,
+                                              seed=seed, action_selection=action_selection if learned else None))

@@ -1,11 +1,12 @@
 # Reproduction of the paper's Table 2 and Fig. 3-5 (SPEC section 11): paper_figures/ + results/experiments.json.
 # Included from the top Makefile, which defines PYTHON and STAMP (not redefined here).
 #
-#   make table2 | fig3 | fig4 | fig5   stage 1 (evaluate every entry, UAVs 2..6) then stage 2 (summary.csv,
-#                                      <exp>.md, paper_figures/<exp>.png/.pdf); entries without a checkpoint
-#                                      are skipped and shown as "not trained yet"
-#   make reproduce                     all four
+#   make table2 | fig3 | fig4 | fig5   stage 1 (evaluate every entry from its committed checkpoint, UAVs 2..6)
+#                                      then stage 2 (summary.csv, <exp>.md, paper_figures/<exp>.png/.pdf);
+#                                      entries without a checkpoint are skipped and shown as "not trained yet"
+#   make fig3-5                        the three figures; make reproduce: all four
 #       EPISODES=100 (default; EPISODES=5000 is the paper's protocol)  SEED=0  RECORD=1 (MCAP recordings)
+#       REUSE=1 (stage 2 only, from the saved per-episode tables: keep every entry whose evaluation is on disk)
 #       THREADS=1 (torch threads of the RTN during evaluation; 1 is fastest on the shared 2-core machine)
 #   make train-table2 | train-fig4 | train-fig5
 #                                      train every agent of the experiment that has no checkpoint yet
@@ -64,7 +65,7 @@ $(eval $(call pf_agent,table2,no_action_mask,global_local+centering,shortest_pat
 $(foreach p,$(PF_FIG4_AGENTS),$(eval $(call pf_agent,fig4,$(p),global_local+centering,$(p),1 1,fp32)))
 $(foreach d,$(PF_FIG5_AGENTS),$(eval $(call pf_agent,fig5,$(d),global_local+centering,shortest_path,$(subst _, ,$(patsubst d%,%,$(d))),fp32)))
 
-.PHONY: table2 fig3 fig4 fig5 reproduce thresholds check-thresholds train-table2 train-fig4 train-fig5
+.PHONY: table2 fig3 fig4 fig5 fig3-5 reproduce thresholds check-thresholds train-table2 train-fig4 train-fig5
 
 train-table2: $(STAMP) $(foreach v,$(PF_TABLE2_AGENTS) no_action_mask,$(RESULTS)/checkpoints/table2/$(v)/agent.pt)
 train-fig4: $(STAMP) $(PF_RTN) $(foreach p,$(PF_FIG4_AGENTS),$(RESULTS)/checkpoints/fig4/$(p)/agent.pt)
@@ -73,12 +74,22 @@ train-fig5: $(STAMP) $(PF_RTN) $(foreach d,$(PF_FIG5_AGENTS),$(RESULTS)/checkpoi
 # ---- stage 1 + stage 2 ----------------------------------------------------------------------------
 PF_RECORD_FLAG = $(if $(filter 1 yes true,$(RECORD)),--record)
 
+PF_REUSE_FLAG = $(if $(filter 1 yes true,$(REUSE)),--reuse)
+PF_EVALUATE = $(PF) evaluate --episodes $(EPISODES) --seed $(SEED) --threads $(THREADS) --results $(RESULTS) \
+	--progress $(PF_RECORD_FLAG) $(PF_REUSE_FLAG)
+
 table2 fig3 fig4 fig5: $(STAMP)
-	$(PF) evaluate $@ --episodes $(EPISODES) --seed $(SEED) --threads $(THREADS) --results $(RESULTS) $(PF_RECORD_FLAG)
+	$(PF_EVALUATE) $@
 	$(PF) report $@ --results $(RESULTS)
 
-# In this order (later experiments copy the identical evaluations of earlier ones; run it without -j).
-reproduce: $(STAMP) table2 fig3 fig4 fig5
+# One process for several experiments: an evaluation they share (e.g. RTN-Explorer at [1,1]) runs once.
+fig3-5: $(STAMP)
+	$(PF_EVALUATE) fig3 fig4 fig5
+	$(PF) report fig3 fig4 fig5 --results $(RESULTS)
+
+reproduce: $(STAMP)
+	$(PF_EVALUATE) table2 fig3 fig4 fig5
+	$(PF) report table2 fig3 fig4 fig5 --results $(RESULTS)
 
 # ---- CI thresholds ---------------------------------------------------------------------------------
 thresholds: $(STAMP)

@@ -43,8 +43,9 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("--batch-size", type=int, default=256, help="episodes run together")
     ev.add_argument("--threads", type=int, default=DEFAULT_THREADS,
                     help=f"torch threads of the RTN (default {DEFAULT_THREADS}; 0 = torch's default)")
-    ev.add_argument("--no-reuse", action="store_true",
-                    help="re-evaluate even when an identical evaluation is already on disk")
+    ev.add_argument("--reuse", action="store_true",
+                    help="keep an entry's saved table when an identical evaluation (same checkpoint, seeds, episodes) "
+                         "is on disk, instead of evaluating it again (the default)")
     ev.add_argument("--progress", action="store_true", help="progress bars")
     _common(ev)
 
@@ -121,7 +122,7 @@ def main(argv=None) -> int:
             for exp in experiments:
                 rep = run_stage1(exp, args.results, episodes=args.episodes, seed=args.seed, uavs=args.uavs,
                                  record=args.record, policies=args.policies, entries=args.entries, device=args.device,
-                                 batch_size=args.batch_size, reuse=not args.no_reuse, progress=args.progress,
+                                 batch_size=args.batch_size, reuse=args.reuse, progress=args.progress,
                                  threads=args.threads)
                 secs = rep["seconds"]
                 print(f"{exp.name}: evaluated {len(rep['evaluated'])}, reused {len(rep['reused'])}, "

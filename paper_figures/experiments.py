@@ -18,7 +18,9 @@ the registry's) is listed as "wrong checkpoint". Neither is ever replaced by any
 An evaluation identical to one already on disk (`evaluation_key`: same policy, expected variant,
 checkpoint bytes, penalty, difficulty, world, seed, episode count and UAV counts; e.g. the frontier
 baseline of table2 and fig3, or table2's RTN-Explorer and fig3's) is copied instead of recomputed, and
-an entry whose own table already has its key is kept; --no-reuse or --record re-evaluates.
+an entry whose own table already has its key is kept -- with --reuse only (`make table2 REUSE=1`: re-render
+the saved tables). By default every entry is evaluated afresh (the tables on disk may come from another
+machine's kernels), and only an evaluation identical to one this process made is copied.
 """
 from __future__ import annotations
 
@@ -487,9 +489,13 @@ def check_run_args(*, episodes: int | None = None, seed: int | None = None, uavs
         raise RegistryError(str(err)) from None
 
 
+#: Evaluations made by this process: their key (as JSON) -> the CSV written.
+_MADE: dict[str, Path] = {}
+
+
 def run_stage1(experiment: Experiment, results=DEFAULT_RESULTS, *, episodes: int | None = None,
                seed: int | None = None, uavs=None, record: bool = False, policies=None, entries=None,
-               device: str = "auto", batch_size: int = 256, reuse: bool = True, progress: bool = False,
+               device: str = "auto", batch_size: int = 256, reuse: bool = False, progress: bool = False,
                threads: int | None = DEFAULT_THREADS) -> dict:
     """Evaluate the selected entries of `experiment`; returns {"evaluated": [...], "reused": [...],
     "missing": [...], "failed": [...], "seconds": {entry: wall s}}."""
@@ -526,10 +532,11 @@ def run_stage1(experiment: Experiment, results=DEFAULT_RESULTS, *, episodes: int
             report["reused"].append(entry.name)
             report["seconds"][entry.name] = 0.0
             missing.pop(entry.name, None)
-            log(f"[{experiment.name}] up to date: {entry.name} ({csv_path}; --no-reuse re-evaluates)")
+            log(f"[{experiment.name}] up to date: {entry.name} ({csv_path}; without --reuse it is re-evaluated)")
             continue
-        if reuse and not record:
-            source = _find_reusable(results, key, meta_file)
+        if not record:
+            made = _MADE.get(dumps(key))
+            source = _find_reusable(results, key, meta_file) if reuse else made if made and made.is_file() else None
         if source is not None:
             atomic_copy(source, csv_path)
             how = f"copied (identical evaluation {source})"
@@ -548,6 +555,7 @@ def run_stage1(experiment: Experiment, results=DEFAULT_RESULTS, *, episodes: int
                 report["failed"].append(entry.name)
                 continue
             atomic_write_text(csv_path, df.to_csv(index=False))
+            _MADE[dumps(key)] = csv_path
             how = "evaluated"
             report["evaluated"].append(entry.name)
         wall = time.perf_counter() - t0

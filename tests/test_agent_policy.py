@@ -68,7 +68,7 @@ def test_describe(checkpoint):
 
 def test_from_run_folder_and_sampling_mode(checkpoint):
     path, _ = checkpoint
-    pol = RTNPolicy.from_checkpoint(path.parent.parent, device="auto", greedy=False, seed=1)
+    pol = RTNPolicy.from_checkpoint(path.parent.parent, device="auto", action_selection="softmax", seed=1)
     assert pol.device == resolve_device("auto")
     world = world_preset("tight")
     state = VectorEnv(3, world, seed=0).reset()
@@ -117,3 +117,72 @@ def test_bf16_policy_acts_like_autocast_on_the_fp32_network(checkpoint):
                         device=torch.device("cpu"), precision="bf16", max_rows=obs.active.size, pad=fp32.pad)
     assert torch.equal(bf16.q_values(obs)[2], ref)
     assert not torch.equal(fp32.q_values(obs)[2], ref)  # fp32 acts without rounding
+
+
+# ---------------------------------------------------------------------------------------------
+# Action selection in evaluation: greedy, Eq. 28 soft-max, epsilon-greedy
+# ---------------------------------------------------------------------------------------------
+
+
+def test_action_selection_text_round_trips_and_bad_input_is_named():
+    from benchmark.policy import ActionSelection
+
+    for text, kind, param, back in (("greedy", "greedy", None, "greedy"), ("softmax", "softmax", 0.1, "softmax:0.1"),
+                                    ("softmax:0.03", "softmax", 0.03, "softmax:0.03"),
+                                    ("epsilon", "epsilon", 0.05, "epsilon:0.05"), ("epsilon:0", "epsilon", 0.0, "epsilon:0")):
+        a = ActionSelection.parse(text)
+        assert (a.kind, a.parameter, str(a)) == (kind, param, back)
+        assert ActionSelection.parse(str(a)) == a
+    for bad, needle in (("argmax", "allowed values: greedy, softmax, epsilon"), ("softmax:0", "must be > 0"),
+                        ("epsilon:1.5", "in [0, 1]"), ("greedy:1", "takes no parameter"), ("softmax:x", "not a number")):
+        with pytest.raises(ValueError, match=needle.replace("[", "\\[").replace("]", "\\]")):
+            ActionSelection.parse(bad)
+
+
+def test_select_actions_by_hand():
+    """Q rows [1, 3, 2, 0, 0, -inf (land masked)] and [0, 0, 0, 0, 0, 5]: greedy picks 1 and 5; a cold
+    soft-max (beta 1e-3) is greedy; at beta 1 row 0's probabilities are e^q / sum e^q and the inverse
+    CDF maps a draw of 0.0 to action 0 and 0.999 to the last available action (4); epsilon 0 is greedy
+    and epsilon 1 draws uniformly over the available actions (never land where it is masked)."""
+    from agents.policy import select_actions
+    from benchmark.policy import ActionSelection
+
+    q = torch.tensor([[1.0, 3.0, 2.0, 0.0, 0.0, float("-inf")], [0.0, 0.0, 0.0, 0.0, 0.0, 5.0]])
+    land_ok = np.array([False, True])
+    u = np.array([[0.5, 0.999], [0.5, 0.0]])
+    assert select_actions(q, ActionSelection("greedy"), land_ok).tolist() == [1, 5]
+    assert select_actions(q, ActionSelection("softmax", 1e-3), land_ok, u).tolist() == [1, 5]
+    warm = ActionSelection("softmax", 1.0)
+    assert select_actions(q, warm, land_ok, np.array([[0.0, 0], [0.0, 0]])).tolist() == [0, 0]
+    assert select_actions(q, warm, land_ok, np.array([[0.999, 0], [0.9999, 0]])).tolist() == [4, 5]
+    e = np.exp([1.0, 3.0, 2.0, 0.0, 0.0])
+    cut = e[:2].sum() / e.sum()  # draws below it pick action 0 or 1, above it 2, 3 or 4
+    assert select_actions(q, warm, land_ok, np.array([[cut - 1e-9, 0], [0, 0]]))[0] == 1
+    assert select_actions(q, warm, land_ok, np.array([[cut + 1e-9, 0], [0, 0]]))[0] == 2
+    assert select_actions(q, ActionSelection("epsilon", 0.0), land_ok, u).tolist() == [1, 5]
+    # epsilon 1: row 0 uniform over 5 actions (u 0.999 -> 4, never land), row 1 over 6 (u 0.0 -> 0)
+    assert select_actions(q, ActionSelection("epsilon", 1.0), land_ok, u).tolist() == [4, 0]
+    draws = np.random.default_rng(0).random((2000, 2))
+    picks = select_actions(q[[0] * 2000], ActionSelection("epsilon", 1.0), np.zeros(2000, bool), draws)
+    assert set(picks.tolist()) == {0, 1, 2, 3, 4}
+
+
+@pytest.mark.parametrize("selection", ["softmax:0.1", "epsilon:0.2"])
+def test_sampled_evaluation_is_seeded_and_independent_of_batching(checkpoint, selection):
+    """The same seed gives the same episodes, whatever the batch size; another seed other ones; the
+    CSV names the action selection."""
+    from benchmark.evaluate import evaluate
+
+    path, _ = checkpoint
+
+    def run(seed, batch):
+        pol = RTNPolicy.from_checkpoint(path, device="cpu", action_selection=selection, seed=seed)
+        return evaluate(pol, uavs=(2, 3), episodes=4, seed=0, world="tight", batch_size=batch, progress=False)
+
+    a, b, c = run(7, 4), run(7, 1), run(8, 4)
+    assert a.equals(b)
+    assert not a[["steps", "exploration_rate"]].equals(c[["steps", "exploration_rate"]])
+    assert (a["action_selection"] == selection).all()
+    greedy = evaluate(RTNPolicy.from_checkpoint(path, device="cpu"), uavs=(2,), episodes=2, world="tight",
+                      progress=False)
+    assert (greedy["action_selection"] == "greedy").all()

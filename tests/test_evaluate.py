@@ -170,10 +170,35 @@ def test_cli_unknown_policy_lists_the_valid_names(capsys):
     (["--world", "moon"], "tight"),
     (["--batch-size", "0"], "--batch-size"),
     (["--device", "tpu"], "cuda:N"),
+    (["--checkpoint", "x.pt"], "does not use checkpoint"),           # a flag the policy does not use
+    (["--action-selection", "greedy"], "does not use action_selection"),
+    (["--inner", "frontier"], "--inner is an option of --policy half_energy_return"),
 ])
 def test_cli_rejects_bad_input_before_any_work(capsys, argv, needle):
     code, err = run_cli(capsys, "--policy", "random", *argv)
     assert code == 2 and needle in err
+
+
+def test_cli_names_a_bad_action_selection_and_an_unused_inner_checkpoint(capsys):
+    code, err = run_cli(capsys, "--policy", "rtn", "--checkpoint", "x.pt", "--action-selection", "argmax")
+    assert code == 2 and "allowed values: greedy, softmax, epsilon" in err
+    code, err = run_cli(capsys, "--policy", "half_energy_return", "--inner", "frontier", "--checkpoint", "x.pt")
+    assert code == 2 and "half_energy_return with inner 'frontier' does not use checkpoint" in err
+
+
+def test_cli_refuses_to_overwrite_an_out_file_without_force(capsys, tmp_path):
+    out = tmp_path / "r.csv"
+    args = ["--policy", "random", "--uavs", "2", "--episodes", "1", "--out", str(out), "--no-progress"]
+    assert main_evaluate(args) == 0
+    before = out.read_text()
+    code, err = run_cli(capsys, *args)
+    assert code == 2 and "already exist" in err and "--force" in err and out.read_text() == before
+    out.with_name("r_summary.csv").unlink()  # the summary alone is protected too
+    out.unlink()
+    out.with_name("r_summary.csv").write_text("keep")
+    code, err = run_cli(capsys, *args)
+    assert code == 2 and "r_summary.csv" in err
+    assert main_evaluate(args + ["--force", "--seed", "1"]) == 0 and out.read_text() != before
 
 
 def test_cli_rtn_without_checkpoint_is_a_clear_error(capsys):
@@ -276,3 +301,28 @@ def test_summarize_a_csv_read_back(tmp_path):
     again = summarize(pd.read_csv(tmp_path / "r.csv"))     # empty variant -> NaN must not drop rows
     assert again["episodes"].tolist() == [4, 4]
     np.testing.assert_allclose(again["return_rate"], summarize(df)["return_rate"])
+
+
+def test_progress_counts_episode_steps_to_exactly_the_total_and_logs_lines(monkeypatch, capsys):
+    """Every episode adds exactly max_steps to the bar (its steps, then the unused rest), so the bar
+    ends at its total; off a terminal it prints whole lines (no carriage-return redraws)."""
+    from benchmark.env import world_preset
+    from benchmark.env.maps import sample_episodes
+    from benchmark.evaluate import _progress_bar, max_steps
+
+    class Count:
+        n = 0
+
+        def update(self, k=1):
+            self.n += k
+
+    config = world_preset("tight")
+    bar = Count()
+    run_episodes(RandomPolicy(0), sample_episodes(0, np.arange(5), config, (1, 1), num_uavs=3), config, bar=bar)
+    assert bar.n == 5 * max_steps(config) == 5 * config.energy_range[1]
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: False, raising=False)
+    log = _progress_bar(100, "evaluate x", True)
+    log.update(100)
+    log.close()
+    err = capsys.readouterr().err
+    assert "evaluate x" in err and "100/100" in err and "\r" not in err

@@ -23,7 +23,13 @@ def channels_last(b, c, h, w, extra=0, seed=0):
 
 
 def test_available_on_this_machine():
-    assert flatten.available(), flatten.unavailable_reason()
+    """The C loop builds and passes its self-check here (unless the portable path is forced)."""
+    from agents.fast.kernels import PORTABLE_ENV, portable_forced
+
+    if portable_forced():
+        assert not flatten.available() and PORTABLE_ENV in flatten.unavailable_reason()
+    else:
+        assert flatten.available(), flatten.unavailable_reason()
 
 
 @needs_c

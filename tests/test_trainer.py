@@ -10,6 +10,7 @@ import statistics
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -175,6 +176,19 @@ def test_paper_preset_is_spec_section_10():
     assert (p.gradient_steps_per_env_step, p.num_envs, p.precision, p.compile) == (1.0, 1, "fp32", False)
     assert (p.variant, p.penalty, p.difficulty, p.world) == ("global_local+centering", "shortest_path", (1, 1), "paper")
     assert (p.global_cell, p.local_size) == (3, 17)
+
+
+def test_temperature_schedule_falls_geometrically_between_its_steps():
+    """beta(t): constant by default; 0.1 -> 0.01 over steps 100..300 gives 0.1 up to 100, sqrt(0.1 * 0.01)
+    halfway (200), 0.01 from 300 on; a step change without a length; negative fields refused."""
+    assert PRESETS["paper"].temperature_at(10**7) == 0.1
+    c = replace(PRESETS["paper"], temperature_final=0.01, temperature_decay_start=100, temperature_decay_steps=200)
+    for t, want in ((0, 0.1), (100, 0.1), (200, 0.1 ** 1.5), (300, 0.01), (10**6, 0.01)):
+        assert c.temperature_at(t) == pytest.approx(want, rel=1e-12), t
+    step = replace(c, temperature_decay_steps=0)
+    assert (step.temperature_at(100), step.temperature_at(101)) == (0.1, pytest.approx(0.01))
+    with pytest.raises(ValueError, match="temperature_final"):
+        replace(c, temperature_final=-1.0)
 
 
 def test_presets_take_orthogonal_options_and_reject_unknown_names():
@@ -429,6 +443,7 @@ def test_continue_from_a_published_run_continues_its_counters_and_record(runs, t
     total = PRESETS["smoke"].total_gradient_steps
     new = tmp_path / "continued"
     out = subprocess.run(_cmd("--continue-from", str(pub), "--out", str(new), "--steps", str(total + 100),
+                              "--set", "temperature_final=0.05", "--set", f"temperature_decay_start={total}",
                               "--no-progress"), cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stdout + out.stderr
     assert (new / "checkpoints" / f"ckpt_{total + 100:09d}.pt").is_file()
@@ -443,6 +458,7 @@ def test_continue_from_a_published_run_continues_its_counters_and_record(runs, t
     assert last["grad_step"] == total and last["weights_dtype"] == "bf16"
     assert not (last["replay_restored"] or last["optimizer_restored"] or last["target_restored"])
     assert cfg["train"]["env_first_episode"] == CONTINUE_EPISODE_OFFSET
+    assert cfg["train"]["temperature_final"] == 0.05 and last["changes"]["temperature_final"] == 0.05  # --set
     assert "--continue-from" in (new / "command.txt").read_text()
     # a later --resume of the continued folder rebuilds its environments in the same episode range
     trainer = Trainer(config_from_dict(cfg["train"]), None, progress=False)
@@ -451,7 +467,9 @@ def test_continue_from_a_published_run_continues_its_counters_and_record(runs, t
     for args, needle in [((str(pub), "--out", str(new)), "already holds a run"),
                          ((str(tmp_path), "--out", str(tmp_path / "x")), "has no agent.pt"),
                          ((str(pub), "--out", str(tmp_path / "y")), "pass a larger --steps"),
-                         ((str(pub), "--out", str(tmp_path / "z"), "--variant", "none"), "--variant cannot be given")]:
+                         ((str(pub), "--out", str(tmp_path / "z"), "--variant", "none"), "--variant cannot be given"),
+                         ((str(pub), "--out", str(tmp_path / "w"), "--steps", str(total + 200), "--set",
+                           "penalty=constant"), "penalty cannot be changed")]:
         res = subprocess.run(_cmd("--continue-from", *args, "--no-progress"), cwd=ROOT, env=_env(),
                              capture_output=True, text=True, timeout=300)
         assert res.returncode == 2 and needle in res.stderr, (args, res.stderr)
@@ -504,3 +522,29 @@ def test_bench_ab_compares_the_working_tree_with_a_revision():
         with pytest.raises(ValueError, match=needle):
             ab_compare(**kwargs)
     assert worktrees() == before  # the temporary worktree is gone
+
+
+def test_train_refuses_a_non_empty_folder_and_leaves_nothing_half_made(tmp_path, monkeypatch, capsys):
+    """`train --out` into a folder holding other files is refused; a run that fails before its first
+    checkpoint removes the folder it made (or empties the empty one it was given), so no folder is
+    left that `--resume` could not start from."""
+    from agents.cli import main_train
+    from agents.trainer import Trainer, train
+
+    busy = tmp_path / "busy"
+    busy.mkdir()
+    (busy / "notes.txt").write_text("mine")
+    assert main_train(["--preset", "smoke", "--out", str(busy), "--no-progress"]) == 2
+    assert "not an empty folder" in capsys.readouterr().err and (busy / "notes.txt").read_text() == "mine"
+
+    def fail(self):
+        raise RuntimeError("a kernel failed")
+
+    monkeypatch.setattr(Trainer, "run", fail)
+    cfg = make_config("smoke")
+    for out, made in ((tmp_path / "new" / "run", True), (tmp_path / "empty", False)):
+        if not made:
+            out.mkdir()
+        with pytest.raises(RuntimeError, match="a kernel failed"):
+            train(cfg, out, progress=False)
+        assert (not out.exists()) if made else (out.is_dir() and not any(out.iterdir()))

@@ -16,7 +16,13 @@ def bits(x):
 
 
 def test_available_on_this_machine():
-    assert unpack.available(), unpack.unavailable_reason()
+    """The C loop builds and passes its self-check here (unless the portable path is forced)."""
+    from agents.fast.kernels import PORTABLE_ENV, portable_forced
+
+    if portable_forced():
+        assert not unpack.available() and PORTABLE_ENV in unpack.unavailable_reason()
+    else:
+        assert unpack.available(), unpack.unavailable_reason()
 
 
 @needs_c
