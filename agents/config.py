@@ -1,4 +1,4 @@
-"""Training configuration of the DDQN agent (SPEC section 10) and its named presets.
+"""Training configuration of the DDQN agent (docs/spec.md §10) and its named presets.
 
 Every constant of the training recipe is a field of `TrainConfig`; a preset is a named instance
 (`PRESETS`). Variant, penalty, difficulty and world are orthogonal to the preset: `make_config`
@@ -38,7 +38,7 @@ COMPILE_MODES = ("default", "reduce-overhead", "max-autotune-no-cudagraphs", "ma
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """One DDQN training run. Tags: [paper], [ancestor], [choice] as in SPEC.md."""
+    """One DDQN training run. Tags: [paper], [ancestor], [choice] as in docs/spec.md."""
 
     # --- problem (orthogonal options of every preset) -----------------------------------------
     preset: str = "paper"
@@ -48,7 +48,7 @@ class TrainConfig:
     penalty: str = "shortest_path"
     """Landing-failure penalty of Fig. 4 (benchmark.env.PENALTIES); shortest_path is the paper's."""
     difficulty: tuple[int, int] = (1, 1)
-    """Map-generator difficulty [d_m, d_t], entries in {1, 2} (SPEC section 2; Fig. 5 sweeps it)."""
+    """Map-generator difficulty [d_m, d_t], entries in {1, 2} (docs/spec.md §2; Fig. 5 sweeps it)."""
     world: str = "paper"
     """World preset (benchmark.env.WORLD_PRESETS). UAV count uniform in [2, 6] and energy uniform in
     [400, 450] per episode come from the world (VectorEnv with num_uavs=None) [paper]."""
@@ -58,7 +58,7 @@ class TrainConfig:
     local_size: int = 17
     """l: side of the central crop of the local view (Eq. 20-22, Table 1) [paper]."""
 
-    # --- DDQN (SPEC section 10) -----------------------------------------------------------------
+    # --- DDQN (docs/spec.md §10) -----------------------------------------------------------------
     gamma: float = 0.95
     """Discount factor of Eq. 26 [paper]."""
     tau: float = 0.005
@@ -95,7 +95,7 @@ class TrainConfig:
     picks it elsewhere: the soft-max behaviour policy, the random prefill, the greedy policy and the
     Double-DQN argmax at s' (Eq. 26) all range over the available actions only (the replay buffer keeps
     one bool per transition for it). False: the agent chooses among all six actions and the safety
-    controller turns "land" outside the zone into a hover with the safety penalty (SPEC section 3);
+    controller turns "land" outside the zone into a hover with the safety penalty (docs/spec.md §3);
     configs saved before this field existed read as False (`config_from_dict`). [choice: the paper
     states both Eq. 5 and the safety controller's landing rule; see README "Deviations and choices"]"""
     gradient_steps_per_env_step: float = 1.0
@@ -230,7 +230,7 @@ def config_from_dict(d: dict) -> TrainConfig:
 PAPER = TrainConfig(
     preset="paper", checkpoint_interval=50_000, log_interval=1_000, eval_episodes=100, eval_interval=250_000,
 )
-"""`paper`: exactly SPEC section 10 / Table 1 (DDQN, gamma 0.95, tau 0.005 after every gradient step,
+"""`paper`: exactly docs/spec.md §10 / Table 1 (DDQN, gamma 0.95, tau 0.005 after every gradient step,
 Adam(lr 3e-5, amsgrad), buffer 50,000, batch 128, 3,000,000 gradient steps, soft-max beta = 0.1,
 random prefill to half the buffer, 1 gradient step per environment step, one environment), in fp32,
 eager, with Eq. 5's action set (`action_mask`: "land" only on the landing zone). Run management only: checkpoint every 50,000 gradient steps, log every 1,000, greedy
@@ -258,8 +258,8 @@ CPU = replace(
     stats_window=100,
 )
 """`cpu`: the recipe for about 1.5 hours on this 2-core CPU (about 1.2-1.4 h with 1 thread at 45-52
-gradient steps/s; under 1 h with ``--threads 2`` at 62-70/s when nobody else uses the machine;
-session 10's bench runs in results/bench/). Differences
+gradient steps/s on a CPU with native bf16; under 1 h with ``--threads 2`` at 62-70/s when nobody else
+uses the machine; the bench runs of docs/speed.md). Differences
 from `paper`, every one of them:
 
 * total_gradient_steps 200,000 instead of 3,000,000 (15x fewer: what ~1.5 h buys);
@@ -275,8 +275,8 @@ from `paper`, every one of them:
   and loss), fp32 on CPUs without native bf16 (AVX2 only), channels_last True,
   fused Adam, fused_update (the same numbers in one C pass after the backward): speed only (see
   results/bf16_check/ for the bf16-vs-fp32 learning check). compile stays False: on this CPU, eager
-  bf16 was faster than the compiled step (52.2 vs 36.0 gradient steps/s with 1 thread in session 10's
-  bench) and needs no compile time;
+  bf16 was faster than the compiled step (52.2 vs 36.0 gradient steps/s with 1 thread,
+  results/bench/bench-2026-12-16-a13b885.json) and needs no compile time;
 * threads 1: the machine is shared; with 2 OpenMP threads a gradient step is ~1.2-1.4x faster on an
   idle machine but, as observed during development (not a benchmarked figure), collapses to a few
   steps/s as soon as another process competes for a core (every parallel region waits for the

@@ -1,4 +1,4 @@
-"""Q-network of the paper's Fig. 2 / Table 1 (SPEC section 9) for the four Table 2 variants.
+"""Q-network of the paper's Fig. 2 / Table 1 (docs/spec.md §9) for the four Table 2 variants.
 
 Per map branch: ``conv_layers`` x [Conv2d(``kernels`` filters, ``kernel_size`` x ``kernel_size``,
 stride 1, no padding) + ReLU], flattened. Global-local variants have two branches (global, local)
@@ -41,7 +41,7 @@ class QNetwork(nn.Module):
     Args:
         variant: one of ``agents.processing.VARIANTS``.
         map_size: M, side of the raw map. channels: map channels C. scalars: scalar inputs S.
-        n_actions: Q-values out. g, l: global pooling cell and local crop side (SPEC section 8).
+        n_actions: Q-values out. g, l: global pooling cell and local crop side (docs/spec.md §8).
         kernels, kernel_size, conv_layers: per-branch convolution stack (16, 5, 2 in the paper).
         hidden, hidden_layers: dense stack (256, 3 in the paper).
 

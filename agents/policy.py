@@ -103,7 +103,7 @@ def landing_available(obs, envs: np.ndarray, uavs: np.ndarray) -> np.ndarray:
     return obs.maps[envs, 2, y, x] > 0.5
 
 
-LAND = int(Action.LAND)  # the land action (SPEC section 3)
+LAND = int(Action.LAND)  # the land action (docs/spec.md §3)
 
 
 def mask_unavailable(q: torch.Tensor, land_ok: torch.Tensor | None) -> torch.Tensor:

@@ -1,6 +1,6 @@
-"""Map processing of the paper's Section 4.2 (Eq. 17-25) and SPEC section 8, batched in torch.
+"""Map processing of the paper's Section 4.2 (Eq. 17-25) and docs/spec.md §8, batched in torch.
 
-Observation layout (SPEC section 7), for a batch of B UAV-observations:
+Observation layout (docs/spec.md §7), for a batch of B UAV-observations:
 
 * ``maps``: float tensor ``[B, C, M, M]`` indexed ``[channel, y, x]`` (C = 6, M = 32), channels
   0 out-of-map / no-fly, 1 known obstacles, 2 landing zone, 3 explored cells, 4 active UAVs,
@@ -50,13 +50,13 @@ __all__ = [
     "views_to_float",
 ]
 
-#: Fill value of each channel outside the map (SPEC section 7): out-of-map 1, obstacles 1, rest 0.
+#: Fill value of each channel outside the map (docs/spec.md §7): out-of-map 1, obstacles 1, rest 0.
 PAD_VALUES: tuple[float, ...] = (1.0, 1.0, 0.0, 0.0, 0.0, 0.0)
 #: Channels whose values are 0 or 1 (out-of-map, obstacles, landing zone, explored, active UAVs).
 BINARY_CHANNELS: tuple[int, ...] = (0, 1, 2, 3, 4)
 #: The one non-binary channel: energy of the active UAVs at their cells, divided by ENERGY_SCALE.
 ENERGY_CHANNEL: int = 5
-#: Configured maximum initial energy (SPEC section 1/7); energy channel values are k / ENERGY_SCALE.
+#: Configured maximum initial energy (docs/spec.md §1/7); energy channel values are k / ENERGY_SCALE.
 ENERGY_SCALE: int = 450
 #: Pooling cell g of the global view (Eq. 23-25, Table 1).
 DEFAULT_GLOBAL_CELL: int = 3
@@ -227,7 +227,7 @@ def process(
     l: int = DEFAULT_LOCAL_SIZE,
     pad_values: Sequence[float] = PAD_VALUES,
 ) -> tuple[torch.Tensor, ...]:
-    """Network input branches for ``variant`` (SPEC section 8), float maps ``[B, C, M, M]``.
+    """Network input branches for ``variant`` (docs/spec.md §8), float maps ``[B, C, M, M]``.
 
     Returns, for M = 32, g = 3, l = 17:
     ``none`` -> (maps [B,C,32,32],); ``centering`` -> (centred [B,C,63,63],);

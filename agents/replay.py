@@ -1,4 +1,4 @@
-"""Replay buffer of processed, packed observations (SPEC section 10: 50,000 transitions, uniform).
+"""Replay buffer of processed, packed observations (docs/spec.md §10: 50,000 transitions, uniform).
 
 Storage. Every transition occupies one slot of a ring of `capacity` slots. A slot holds the
 transition's state s in the exact integer form of `agents.processing.process_packed` (per branch:

@@ -1,4 +1,4 @@
-"""DDQN training of the RTN-Explorer agent (paper Section 4.3, Algorithm 1; SPEC section 10).
+"""DDQN training of the RTN-Explorer agent (paper Section 4.3, Algorithm 1; docs/spec.md §10).
 
 Reads top to bottom like CleanRL's ``dqn.py``: first the math (Eq. 26-28 and the soft update), then
 the pieces of a run (world, environments, networks, optimizer, replay buffer), the collection
@@ -291,7 +291,7 @@ class Trainer:
         self.episodes = 0
         self.collect_steps = 0
         self.budget = 0.0
-        self.elapsed = 0.0          # wall-clock seconds of all previous sessions of this run
+        self.elapsed = 0.0          # wall-clock seconds of all earlier processes of this run
         self.last_log = 0
         self.last_ckpt = 0
         self.last_eval = 0
@@ -798,7 +798,7 @@ CONTINUE_EPISODE_OFFSET = 4_000_000
 """How far a continued run's training episode range starts beyond its source's (`env_first_episode`):
 4 million episodes is about 1.7 billion environment steps, beyond any run's reach, and keeps the
 episode ids inside what the MCAP recorder can encode (benchmark.recording.MAX_EPISODE_ID). The two
-runs continued in session 7 were started by the first version of this function, with 2**40."""
+runs continued before the offset was lowered to this value (see git log) used 2**40."""
 
 
 #: TrainConfig fields a continued run cannot change: the problem and the network.

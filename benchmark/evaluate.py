@@ -1,4 +1,4 @@
-"""`python -m benchmark evaluate`: run a policy on seeded episodes and tabulate the SPEC §6 metrics.
+"""`python -m benchmark evaluate`: run a policy on seeded episodes and tabulate the docs/spec.md §6 metrics.
 
 Episode i of stream `seed` is the same map, starts and energies for every policy (and, for a fixed
 index, for every UAV count: `sample_episodes` with a fixed `num_uavs`). Episodes run in batches

@@ -133,7 +133,7 @@ SCHEMAS = {
             "num_uavs": {"type": "integer", "description": "UAVs launched (they hold slots 0..num_uavs-1)."},
             "mask_encoding": {"const": MASK_ENCODING},
             "obstacles": _MASK, "landing": _MASK,
-            "explorable": {**_MASK, "description": "SPEC section 6 explorable cells. " + _MASK["description"]},
+            "explorable": {**_MASK, "description": "docs/spec.md §6 explorable cells. " + _MASK["description"]},
             "explored": {**_MASK, "description": "Joint explored map after the reset scan. " + _MASK["description"]},
             "position": _POSITIONS,
             "energy": _uav_list({"type": "integer"}, "Initial energy b0 of each UAV."),

@@ -1,4 +1,4 @@
-"""Confidence intervals of the result tables (SPEC §6): bootstrap for means, Wilson for pooled rates."""
+"""Confidence intervals of the result tables (docs/spec.md §6): bootstrap for means, Wilson for pooled rates."""
 from __future__ import annotations
 
 import numpy as np

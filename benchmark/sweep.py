@@ -44,7 +44,7 @@ import uuid
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-BENCH_FILE = ROOT / "results" / "bench" / "cpu-2core-session4.json"  # the newest full bench run
+BENCH_FILE = ROOT / "results" / "bench" / "bench-2026-12-15-24485d7.json"  # the newest full bench run
 """Measured speed figures (`python -m benchmark bench --json` on the 2-core CPU reference machine)."""
 SWEEP_FORMAT = "rtn-explorer-sweep"
 SWEEP_VERSION = 1
@@ -1034,7 +1034,7 @@ def _parser() -> argparse.ArgumentParser:
                         "checkpoint)")
     r.add_argument("--rate", type=float, default=None, metavar="STEPS_PER_S",
                    help="gradient steps per second of one run, for the cost estimate (default: the measured "
-                        "CPU figure of results/bench/cpu-2core-session4.json)")
+                        "CPU figure of results/bench/bench-2026-12-15-24485d7.json)")
     r.add_argument("--dry-run", action="store_true", help="print the cells and the cost estimate; run nothing")
     r.add_argument("--gather-only", action="store_true",
                    help="rebuild episodes.csv, summary.csv and summary.md from the cell files; train nothing")

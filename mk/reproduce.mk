@@ -1,4 +1,4 @@
-# Reproduction of the paper's Table 2 and Fig. 3-5 (SPEC section 11): paper_figures/ + results/experiments.json.
+# Reproduction of the paper's Table 2 and Fig. 3-5 (docs/spec.md §11): paper_figures/ + results/experiments.json.
 # Included from the top Makefile, which defines PYTHON and STAMP (not redefined here).
 #
 #   make table2 | fig3 | fig4 | fig5   stage 1 (evaluate every entry from its committed checkpoint, UAVs 2..6)

@@ -1,4 +1,4 @@
-"""Regenerate the paper's Table 2 and Fig. 3-5 (SPEC section 11) from files under results/.
+"""Regenerate the paper's Table 2 and Fig. 3-5 (docs/spec.md §11) from files under results/.
 
 Two stages, both driven by the experiment registry results/experiments.json
 (`paper_figures.experiments`):

@@ -1,9 +1,10 @@
-"""`python -m paper_figures <command>`: regenerate the paper's Table 2 and Fig. 3-5 (SPEC section 11).
+"""`python -m paper_figures <command>`: regenerate the paper's Table 2 and Fig. 3-5 (docs/spec.md §11).
 
     evaluate EXPERIMENT|all [--episodes N] [--seed S] [--record]   stage 1: results/<exp>/episodes/*.csv
     report EXPERIMENT|all                                           stage 2: summary.csv, <exp>.md, figures
     thresholds derive [--episodes n_ci]                             results/thresholds.csv
     thresholds check [--episodes n_ci] [--policies ...] [--policy P --judge-as Q]
+    kernel-paths EXPERIMENT|all [--path P]                         differences to another kernel path's tables
     list                                                            the registry and what exists
 
 Every command takes --results DIR (default ./results) and --registry FILE (default
@@ -81,6 +82,12 @@ def _parser() -> argparse.ArgumentParser:
     ck.add_argument("--progress", action="store_true")
     _common(ck)
 
+    kp = sub.add_parser("kernel-paths", help="the current tables against another kernel path's evaluation "
+                                              "(results/kernel_paths/<path>/): differing episodes, moved cells")
+    kp.add_argument("experiments", nargs="+", metavar="EXPERIMENT", help="table2, fig3, fig4, fig5 or all")
+    kp.add_argument("--path", default="bf16-amx", help="the folder under results/kernel_paths/ (default bf16-amx)")
+    _common(kp)
+
     ls = sub.add_parser("list", help="the registry: entries, checkpoints and what exists")
     ls.add_argument("--json", action="store_true")
     _common(ls)
@@ -115,6 +122,11 @@ def main(argv=None) -> int:
         if args.command == "list":
             return _list(registry, args)
         experiments = select_experiments(registry, args.experiments)
+        if args.command == "kernel-paths":
+            from .kernel_paths import render
+            for exp in experiments:
+                print(f"wrote {render(args.results, exp.name, args.path)}")
+            return 0
         if args.command == "evaluate":
             if args.entries and len(experiments) != 1:
                 raise RegistryError("--entries needs exactly one experiment")

@@ -32,7 +32,7 @@ import shutil
 import sys
 import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -133,6 +133,8 @@ class Entry:
     train_target: str | None = None
     note: str | None = None  # shown under the entry's line in the table (e.g. how its budget was chosen)
     trained_difficulty: tuple[int, int] | None = None  # the checkpoint's training difficulty, if not `difficulty`
+    action_selection: str = ""  # a learned entry's (benchmark.policy.ActionSelection text); "" for a baseline
+    agent_label: str = ""  # the label without the action selection (the paper's name of the agent)
 
     @property
     def is_baseline(self) -> bool:
@@ -223,6 +225,41 @@ def _entry(exp: str, raw: dict) -> Entry:
     return entry
 
 
+#: How each learned entry is evaluated unless the registry says otherwise: greedy (the first keeps
+#: the entry's name) and the paper's Eq. 28 soft-max at beta = 0.1.
+DEFAULT_ACTION_SELECTIONS = ("greedy", "softmax:0.1")
+
+
+def selection_suffix(selection: str) -> str:
+    """The entry-name suffix of a further action selection: "softmax:0.1" -> "@softmax0.1"."""
+    return "@" + selection.replace(":", "")
+
+
+def selection_label(selection: str) -> str:
+    from benchmark.policy import ActionSelection
+    a = ActionSelection.parse(selection)
+    if a.kind == "greedy":
+        return "greedy"
+    return f"Eq. 28 soft-max, beta = {a.parameter:g}" if a.kind == "softmax" else f"epsilon-greedy, epsilon = {a.parameter:g}"
+
+
+def with_action_selections(entries: tuple[Entry, ...], selections) -> tuple[Entry, ...]:
+    """Each learned entry once per action selection, in order: the first keeps the entry's name,
+    each further one is named `name@<selection>` and labelled with it; baselines once, unchanged."""
+    from benchmark.policy import ActionSelection
+    out = []
+    for e in entries:
+        if not e.needs_checkpoint:
+            out.append(e)
+            continue
+        for i, sel in enumerate(selections):
+            sel = str(ActionSelection.parse(sel))
+            out.append(replace(e, action_selection=sel, name=e.name if i == 0 else e.name + selection_suffix(sel),
+                               label=f"{e.label} [{selection_label(sel)}]", agent_label=e.label,
+                               note=e.note if i == 0 else None))
+    return tuple(out)
+
+
 def load_registry(path=None, results=DEFAULT_RESULTS) -> dict[str, Experiment]:
     """Experiments of the registry file (see registry_path), in file order."""
     path = registry_path(results, path)
@@ -235,7 +272,11 @@ def load_registry(path=None, results=DEFAULT_RESULTS) -> dict[str, Experiment]:
     defaults = raw.get("defaults", {})
     out = {}
     for name, spec in raw.get("experiments", {}).items():
-        entries = tuple(_entry(name, e) for e in spec.get("entries", []))
+        selections = spec.get("action_selections", defaults.get("action_selections", DEFAULT_ACTION_SELECTIONS))
+        try:
+            entries = with_action_selections(tuple(_entry(name, e) for e in spec.get("entries", [])), selections)
+        except ValueError as err:
+            raise RegistryError(f"experiment {name!r}: action_selections {selections!r}: {err}") from None
         names = [e.name for e in entries]
         if len(set(names)) != len(names):
             raise RegistryError(f"experiment {name!r}: entry names must be unique; got {names}")
@@ -280,6 +321,12 @@ def episodes_dir(results, experiment: str) -> Path:
 
 def episodes_csv(results, experiment: str, entry: str) -> Path:
     return episodes_dir(results, experiment) / f"{entry}.csv"
+
+
+def kernel_path_csvs(results, experiment: str, entry: str) -> list[Path]:
+    """The same entry's per-episode tables from evaluations on other kernel paths, kept beside the
+    current one as ``<results>/kernel_paths/<path>/<experiment>/<entry>.csv`` (e.g. ``bf16-amx``)."""
+    return sorted((Path(results) / "kernel_paths").glob(f"*/{experiment}/{entry}.csv"))
 
 
 def meta_path(results, experiment: str, entry: str) -> Path:
@@ -372,7 +419,7 @@ def evaluation_key(entry: Entry, results, *, world: str, seed: int, episodes: in
             "variant": entry.variant if entry.needs_checkpoint else "",
             "checkpoint_sha256": file_sha256(ckpt) if entry.needs_checkpoint and ckpt and ckpt.is_file() else "",
             "penalty": entry.penalty, "difficulty": list(entry.difficulty), "world": world, "seed": int(seed),
-            "episodes": int(episodes), "uavs": [int(n) for n in uavs]}
+            "episodes": int(episodes), "uavs": [int(n) for n in uavs], "action_selection": entry.action_selection}
 
 
 def read_meta(path: Path) -> dict:
@@ -439,7 +486,7 @@ def evaluate_entry(entry: Entry, results, *, world: str, seed: int, episodes: in
     config = world_preset(world, entry.penalty)
     ckpt = entry.checkpoint_path(results) if entry.needs_checkpoint else None
     policy = make_policy(entry.policy, checkpoint=str(ckpt) if ckpt else None, device=device, world_config=config,
-                         seed=seed, inner=entry.inner or "rtn")
+                         seed=seed, inner=entry.inner or "rtn", action_selection=entry.action_selection or None)
     problem = _check_trained_for(entry, policy.describe()) if entry.needs_checkpoint else None
     if problem:
         raise ValueError(f"checkpoint {ckpt} is not this entry's agent: {problem}")
@@ -462,7 +509,8 @@ def policy_facts(info: dict) -> dict:
     """The training facts a policy reports about itself (RTN: preset, gradient steps, ...), JSON-safe."""
     if info.get("name") == "half_energy_return" and isinstance(info.get("inner"), dict):
         info = info["inner"]
-    keep = ("name", "variant", "penalty", "difficulty", "world", "preset", "gradient_steps", "checkpoint_sha256")
+    keep = ("name", "variant", "penalty", "difficulty", "world", "preset", "gradient_steps", "checkpoint_sha256",
+            "action_selection", "precision", "kernels")
     out = {}
     for k in keep:
         v = info.get(k)

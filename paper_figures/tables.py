@@ -201,7 +201,7 @@ def claim_results(experiment: Experiment, rows, reported: pd.DataFrame) -> list[
     'does not hold' when the interval of some UAV count lies entirely on the other side, 'inconclusive'
     otherwise, 'not measured' when a cell it needs has no numbers (e.g. not trained yet)."""
     out = []
-    labels = {e.name: e.label for e in experiment.entries}
+    labels = {e.name: e.agent_label or e.label for e in experiment.entries}  # the paper's claims name the agent
     for claim in experiment.claims:
         rep_exp, rep_key, rep_metric = claim["reported"]
         rep = reported[(reported["experiment"] == rep_exp) & (reported["variant"] == rep_key)

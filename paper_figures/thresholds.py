@@ -14,7 +14,10 @@ points and clipped at 0. The check set is episodes 0..n_ci-1 of the evaluation s
 episodes of the full evaluation: the unchanged policy gives exactly those episodes' numbers, so
 `derive` also computes them (check_set_value) and, where a row's own check set would fall below the
 rule's threshold, lowers that threshold to it (said in that row's `rule`). The check is then
-deterministic for a given checkpoint (up to floating-point differences across machines).
+deterministic for a given checkpoint and kernel path. Other machines' kernels (bf16 where it is native,
+fp32 elsewhere; `agents.fast.kernels`) may change a rare greedy argmax, so the check set's value is the
+lowest over the current table and every kept evaluation of the same entry on another kernel path
+(`results/kernel_paths/<path>/<experiment>/<entry>.csv`).
 
 Cells whose rule gives 0 get no row: a rate cannot fall below 0, so such a row could not fail.
 
@@ -35,7 +38,7 @@ from pathlib import Path
 import pandas as pd
 
 from .experiments import (DEFAULT_RESULTS, DEFAULT_THREADS, Entry, atomic_write_text, check_run_args, episodes_csv,
-                          evaluate_entry, file_sha256, load_registry, log, select_experiments)
+                          evaluate_entry, file_sha256, kernel_path_csvs, load_registry, log, select_experiments)
 from .tables import OK, read_summary
 
 Z = 1.959963984540054  # two-sided 95 % normal quantile
@@ -68,8 +71,15 @@ def _floor2(v: float) -> float:
 
 
 def _check_set_value(results, experiment: str, entry: str, uavs: int, metric: str, n_ci: int, seed: int):
-    """This row's value on episodes 0..n_ci-1 of `seed` from the stage-1 table, if it holds them."""
-    path = episodes_csv(results, experiment, entry)
+    """This row's lowest value on episodes 0..n_ci-1 of `seed` over the stage-1 table and the same
+    entry's tables from other kernel paths (`kernel_path_csvs`: another CPU's kernels may change a
+    rare argmax, and the check must pass on every machine), if they hold them."""
+    values = [v for path in [episodes_csv(results, experiment, entry), *kernel_path_csvs(results, experiment, entry)]
+              if (v := _table_value(path, uavs, metric, n_ci, seed)) is not None]
+    return min(values) if values else None
+
+
+def _table_value(path: Path, uavs: int, metric: str, n_ci: int, seed: int):
     if not path.is_file():
         return None
     df = pd.read_csv(path, usecols=["uavs", "seed", "episode", "exploration_rate", "returned", "launched"])

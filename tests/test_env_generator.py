@@ -1,4 +1,4 @@
-"""Map generator (SPEC §2), distance fields, explorable masks and the seeded episode stream."""
+"""Map generator (docs/spec.md §2), distance fields, explorable masks and the seeded episode stream."""
 from __future__ import annotations
 
 import hashlib
@@ -93,7 +93,7 @@ PINNED = {(1, 1): "7789ddd0b4c39fad", (1, 2): "cead7dc78bab3c2e", (2, 1): "ad627
 
 @pytest.mark.parametrize("difficulty", sorted(PINNED))
 def test_maps_are_pinned_across_machines(difficulty):
-    """SPEC §2: the same seed gives the same map on every machine. Pinned digests catch a silent change
+    """docs/spec.md §2: the same seed gives the same map on every machine. Pinned digests catch a silent change
     (numpy RNG, float rasterisation, platform); after a deliberate generator change, update PINNED
     (every published number depends on these maps)."""
     o, l = generate_maps([0, 1, 2], difficulty, 32)

@@ -1,4 +1,4 @@
-"""The rules of the world (SPEC §1, §3–§7) on tiny hand-drawn scenarios with hand-computed values.
+"""The rules of the world (docs/spec.md §1, §3–§7) on tiny hand-drawn scenarios with hand-computed values.
 
 Pictures: row = y, column = x; '#' obstacle, '.' free, 'L' landing cell, digit i = landing cell where
 UAV i starts (see conftest.py). Actions: 0 hover, 1 +x, 2 +y, 3 -x, 4 -y, 5 land.
@@ -29,7 +29,7 @@ def picture_with(cells, m=5, base=None):
 
 
 # ----------------------------------------------------------------------------------------------
-# 1. Safety controller (SPEC §3, Eq. 13)
+# 1. Safety controller (docs/spec.md §3, Eq. 13)
 # ----------------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("radius", [0, 1])
@@ -183,7 +183,7 @@ def test_replaced_action_costs_exactly_the_configured_safety_penalty():
 
 
 # ----------------------------------------------------------------------------------------------
-# 2. Energy (SPEC §4, Eq. 8)
+# 2. Energy (docs/spec.md §4, Eq. 8)
 # ----------------------------------------------------------------------------------------------
 
 def test_energy_costs_one_per_active_step_hover_move_land_and_replaced():
@@ -208,7 +208,7 @@ def test_energy_penalty_is_configurable():
 
 
 # ----------------------------------------------------------------------------------------------
-# 3. Crash at zero energy and the landing-failure penalty (SPEC §4, §5, Eq. 16)
+# 3. Crash at zero energy and the landing-failure penalty (docs/spec.md §4, §5, Eq. 16)
 # ----------------------------------------------------------------------------------------------
 
 WALL = ["L L L . .",
@@ -271,7 +271,7 @@ def test_landing_centre_is_mean_of_cells_for_irregular_zone():
         st, results = run(st, cfg, [PX], [PX], [PY], [PY])       # crash at (2, 2)
         assert pos(st) == [(2, 2)] and results[-1].crashed[0, 0]
         assert results[-1].terms["landing_failure"][0, 0] == pytest.approx(expected)
-        assert crash_positions(st) == [[(2, 2)]]  # SPEC §6: crash positions per episode
+        assert crash_positions(st) == [[(2, 2)]]  # docs/spec.md §6: crash positions per episode
 
 
 def test_landing_with_last_unit_of_energy_is_a_return():
@@ -294,7 +294,7 @@ def test_replaced_landing_with_last_unit_is_a_crash_with_both_penalties():
 
 
 # ----------------------------------------------------------------------------------------------
-# 4. Exploration credit (SPEC §1 sensing, §5 n_i)
+# 4. Exploration credit (docs/spec.md §1 sensing, §5 n_i)
 # ----------------------------------------------------------------------------------------------
 
 def test_explored_after_reset_is_union_of_clipped_start_footprints():
@@ -372,7 +372,7 @@ def test_sensing_radius_two():
 
 
 # ----------------------------------------------------------------------------------------------
-# 5. Episode end (SPEC §4)
+# 5. Episode end (docs/spec.md §4)
 # ----------------------------------------------------------------------------------------------
 
 def test_done_when_all_inactive_and_finished_env_is_frozen():
@@ -410,7 +410,7 @@ def test_t_counts_steps_until_last_uav_stops():
 # ----------------------------------------------------------------------------------------------
 
 def independent_penalty(state, e, i, cfg: RewardConfig):
-    """gamma from the crash cell, written from SPEC §5 with a fresh landing-centre computation."""
+    """gamma from the crash cell, written from docs/spec.md §5 with a fresh landing-centre computation."""
     x, y = state.position[e, i]
     ys, xs = np.nonzero(state.landing[e])
     sx, sy = xs.mean(), ys.mean()
@@ -475,7 +475,7 @@ def test_random_rollout_reward_terms_and_invariants(penalty):
 
 
 # ----------------------------------------------------------------------------------------------
-# 7. Metrics (SPEC §6) on a hand-computed episode
+# 7. Metrics (docs/spec.md §6) on a hand-computed episode
 # ----------------------------------------------------------------------------------------------
 
 POCKET = ["0 1 . . .",
@@ -553,7 +553,7 @@ def test_metrics_are_per_env_in_a_batch():
 
 
 # ----------------------------------------------------------------------------------------------
-# 8. Observation (SPEC §7)
+# 8. Observation (docs/spec.md §7)
 # ----------------------------------------------------------------------------------------------
 
 def test_observation_channels_by_hand():

@@ -25,7 +25,7 @@ def test_rtn_explorer_parameter_count_is_papers():
 
 @pytest.mark.parametrize("n,s", [(6, 1), (3, 1), (6, 2), (9, 4)])
 def test_papers_count_formula(n, s):
-    # |theta| = 800 n + 256 s + 1,170,246 for RTN-Explorer (SPEC section 7)
+    # |theta| = 800 n + 256 s + 1,170,246 for RTN-Explorer (docs/spec.md §7)
     net = QNetwork("global_local+centering", channels=n, scalars=s)
     assert count_parameters(net) == 800 * n + 256 * s + 1_170_246
 

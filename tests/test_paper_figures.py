@@ -26,7 +26,7 @@ RTN = "results/checkpoints/table2/global_local+centering/agent.pt"
 
 
 def synthetic(policy, *, explore, ret, n=20, uavs=UAVS, variant="", penalty="shortest_path", difficulty="1,1",
-              sha="", seed=0, rng_seed=0):
+              sha="", seed=0, rng_seed=0, action_selection=None):
     """A per-episode table (benchmark.evaluate.COLUMNS) with exploration ~ explore and return ~ ret."""
     rng = np.random.default_rng(rng_seed)
     rows = []
@@ -38,7 +38,8 @@ def synthetic(policy, *, explore, ret, n=20, uavs=UAVS, variant="", penalty="sho
                          "exploration_rate": float(np.clip(explore + rng.normal(0, 0.03), 0, 1)),
                          "coverage_all": 0.9, "returned": returned, "launched": k, "crashed": k - returned,
                          "steps": 400, "safety_interventions": 0, "energy_left_at_landing": 10.0,
-                         "penalty_paid": 0.0, "checkpoint_sha256": sha})
+                         "penalty_paid": 0.0, "checkpoint_sha256": sha,
+                         "action_selection": ("greedy" if sha else "") if action_selection is None else action_selection})
     return pd.DataFrame(rows)[list(COLUMNS)]
 
 
@@ -79,9 +80,21 @@ def test_registry_matches_the_paper():
     reg = load_registry()
     assert list(reg) == ["table2", "fig3", "fig4", "fig5"]
     t2 = reg["table2"]
-    rtn = [e for e in t2.entries if e.policy == "rtn" and e.paper]  # the paper's rows (ours beside them have none)
+    # every learned entry twice: greedy under its own name, the paper's Eq. 28 soft-max as name@softmax0.1
+    for exp in reg.values():
+        learned = [e for e in exp.entries if e.needs_checkpoint]
+        greedy = [e for e in learned if e.action_selection == "greedy"]
+        assert [e.name for e in learned if e.action_selection == "softmax:0.1"] == [
+            e.name + "@softmax0.1" for e in greedy] and len(learned) == 2 * len(greedy)
+        for e in greedy:
+            twin = exp.entry(e.name + "@softmax0.1")
+            assert (twin.checkpoint, twin.variant, twin.penalty, twin.difficulty) == (
+                e.checkpoint, e.variant, e.penalty, e.difficulty)
+        assert all(e.action_selection == "" for e in exp.entries if not e.needs_checkpoint)
+    rtn = [e for e in t2.entries if e.policy == "rtn" and e.paper  # the paper's rows (ours beside them have none)
+           and e.action_selection == "greedy"]
     assert [e.variant for e in rtn] == ["none", "global_local", "centering", "global_local+centering"]
-    ours = [e for e in t2.entries if e.policy == "rtn" and not e.paper]
+    ours = [e for e in t2.entries if e.policy == "rtn" and not e.paper and e.action_selection == "greedy"]
     assert [(e.name, e.train["set"]) for e in ours] == [("no_action_mask", ["action_mask=false"])]
     # the centering-only network's budget is matched by wall-clock (~8.5x the cost per step, bench), and says so
     centering = t2.entry("centering")
@@ -98,10 +111,10 @@ def test_registry_matches_the_paper():
     assert {e.penalty for e in reg["fig4"].entries if e.policy == "rtn"} == {"shortest_path", "constant", "euclidean",
                                                                              "manhattan"}
     assert reg["fig5"].entry("d1_1").checkpoint == RTN
-    trained = [e for e in reg["fig5"].entries if e.policy == "rtn" and not e.is_transfer]
+    trained = [e for e in reg["fig5"].entries if e.policy == "rtn" and not e.is_transfer and e.action_selection == "greedy"]
     assert sorted(e.difficulty for e in trained) == [(1, 1), (1, 2), (2, 1), (2, 2)]
     # ours beside Fig. 5: the [1,1] agent evaluated at the three other difficulties
-    transfer = [e for e in reg["fig5"].entries if e.is_transfer]
+    transfer = [e for e in reg["fig5"].entries if e.is_transfer and e.action_selection == "greedy"]
     assert sorted(e.difficulty for e in transfer) == [(1, 2), (2, 1), (2, 2)]
     assert all(e.checkpoint == RTN and e.training_difficulty == (1, 1) and not e.train for e in transfer)
     # every claim names an existing reported.csv row
@@ -266,8 +279,8 @@ def test_stage1_smoke_and_thresholds_check(tmp_path, capsys):
         "frontier_uavs2.mcap", "frontier_uavs3.mcap", "random_uavs2.mcap", "random_uavs3.mcap"]
     assert "no checkpoint at" in err and "train it with make train-table2" in err
     missing = json.loads((results / "table2" / "missing.json").read_text())["missing"]
-    assert [m["entry"] for m in missing] == ["none", "global_local", "centering", "global_local+centering",
-                                             "no_action_mask"]
+    agents = ["none", "global_local", "centering", "global_local+centering", "no_action_mask"]
+    assert [m["entry"] for m in missing] == [n for a in agents for n in (a, a + "@softmax0.1")]
     ep = results / "table2" / "episodes"
     assert sorted(p.name for p in ep.glob("*.csv")) == ["frontier.csv", "random.csv"]
     df = pd.read_csv(ep / "frontier.csv")
@@ -278,7 +291,7 @@ def test_stage1_smoke_and_thresholds_check(tmp_path, capsys):
 
     assert main(["report", "table2", *args, "--no-figures"]) == 0
     md = (results / "table2" / "table2.md").read_text()
-    assert md.count("**not trained yet**") == 5  # the four variants and ours without the action mask
+    assert md.count("**not trained yet**") == 10  # the four variants and ours without the action mask, x 2 selections
     assert main(["thresholds", "derive", "--episodes", "2", "--experiments", "table2", *args]) == 0
     capsys.readouterr()
     # the unchanged policy on the check's episodes meets its thresholds ...
@@ -328,7 +341,7 @@ def test_makefile_trains_every_registry_agent(tmp_path):
     by_target = {}
     for exp in reg.values():
         for e in exp.entries:
-            if e.needs_checkpoint:
+            if e.needs_checkpoint and e.action_selection == "greedy":  # its soft-max twin shares the checkpoint
                 by_target.setdefault(f"train-{exp.name}" if exp.name != "fig3" else "train-table2", []).append(e)
     for target in ("train-table2", "train-fig4", "train-fig5"):
         dry = subprocess.run(["make", "-n", "-f", str(top), "-C", str(tmp_path), target, "RESULTS=results"],
@@ -346,7 +359,11 @@ def test_makefile_trains_every_registry_agent(tmp_path):
                 assert f"{cmd};" in dry or f"{cmd} ;" in dry, (target, e.name)  # the whole command, no more
     dry = subprocess.run(["make", "-n", "-f", str(top), "-C", str(tmp_path), "table2", "EPISODES=7", "RECORD=1"],
                          capture_output=True, text=True, check=True).stdout
-    assert "paper_figures evaluate table2 --episodes 7 --seed 0 --threads 1 --results results --record" in dry
+    assert ("paper_figures evaluate --episodes 7 --seed 0 --threads 1 --results results --progress --record table2"
+            in " ".join(dry.split())), dry
+    assert "--reuse" not in dry and "--reuse" in subprocess.run(
+        ["make", "-n", "-f", str(top), "-C", str(tmp_path), "table2", "REUSE=1"], capture_output=True, text=True,
+        check=True).stdout
     assert "paper_figures report table2 --results results" in dry
 
 
@@ -366,8 +383,10 @@ def test_stage1_copies_only_identical_evaluations(tmp_path, capsys):
     src = write_episodes(results, "table2", gc.name, synthetic("rtn", explore=0.9, ret=0.9, sha=sha,
                                                                variant=gc.variant))
     src.with_name(f"{gc.name}.meta.json").write_text(json.dumps({"key": key, "policy_info": {"preset": "cpu"}}))
-    assert main(["evaluate", "fig3", "--entries", "rtn", "--episodes", "20", "--results", str(results)]) == 0
+    assert main(["evaluate", "fig3", "--entries", "rtn", "--episodes", "20", "--results", str(results), "--reuse"]) == 0
     assert (results / "fig3/episodes/rtn.csv").read_bytes() == src.read_bytes()
+    # without --reuse a table on disk is never taken for this machine's evaluation (here: it is loaded and fails)
+    assert main(["evaluate", "fig3", "--entries", "rtn", "--episodes", "20", "--results", str(results)]) == 1
     assert main(["evaluate", "table2", "--entries", "none", "--episodes", "20", "--results", str(results)]) == 1
     assert not (results / "table2/episodes/none.csv").exists()
     missing = {m["entry"]: m for m in json.loads((results / "table2/missing.json").read_text())["missing"]}

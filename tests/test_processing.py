@@ -76,7 +76,7 @@ def ref_process(a: np.ndarray, xy: tuple[int, int], variant: str, g: int, l: int
     if variant == "centering":
         return [ref_center(a, (xy[1], xy[0]), pad)]
     if variant == "global_local":
-        # uncentred 32x32 map: central crop starts at floor((N - l) / 2) (SPEC section 8 choice)
+        # uncentred 32x32 map: central crop starts at floor((N - l) / 2) (docs/spec.md §8 choice)
         return [ref_global(a, g), ref_local(a, l, (m - l) // 2)]
     b = ref_center(a, (xy[1], xy[0]), pad)
     return [ref_global(b, g), ref_local(b, l, m - math.ceil(l / 2))]

@@ -7,7 +7,7 @@ channels-last tensor is a strided copy, and its gradient comes back channels-fir
 backward's ReLU and convolution then mix memory formats. `flatten_features` does the same transpose with a blocked 16 x 16 C loop and
 returns a channels-last gradient. Pure data movement: every value is the one ``flatten(1)``
 gives (tests), so nothing numeric changes. Its gain, with `agents.fast.unpack`'s: ``python -m agents.bench
-ab --rev 2de89e6`` (results/bench/ab-session10-*.json).
+ab --rev 2de89e6`` (results/bench/ab-2026-12-16-*-flatten-unpack-*.json).
 
 It applies to 16-bit CPU tensors (bf16, the `cpu` preset's precision) whose cells are evenly
 strided with adjacent channels (channels-last, or a channel slice of one, as `fused_q` takes);

@@ -6,7 +6,7 @@ the soft target update (lerp), and the next step's casts of both networks to bf1
 are memory-bound. `FusedUpdate` does all of it in one pass of a small C loop per weight tensor,
 reading the bf16 gradients straight from the bf16 weight copies the forward used (so autograd
 casts no gradient either); its gain was measured with ``python -m agents.bench ab --rev ed56a73``
-(results/bench/ab-session9-*.json).
+(results/bench/ab-2026-12-16-*-fused-update-*.json).
 
 The result is bit-identical to ``torch.optim.Adam(amsgrad=True, fused=True).step()`` followed by
 ``torch._foreach_lerp_(target, online, tau)`` and the two ``.to(torch.bfloat16)`` casts

@@ -8,7 +8,7 @@ torch passes (`agents.processing.branch_to_float`).
 directly: each value is looked up in a table that `branch_to_float` itself computed for every
 possible count (0-255) and energy (every int16), so every value is the one ``branch_to_float``
 gives, by construction (tests compare them too). Its gain, with `agents.fast.flatten`'s: ``python -m
-agents.bench ab --rev 2de89e6`` (results/bench/ab-session10-*.json).
+agents.bench ab --rev 2de89e6`` (results/bench/ab-2026-12-16-*-flatten-unpack-*.json).
 
 It applies to 16-bit output (bf16, the `cpu` preset's precision) in channels-last on the CPU; any
 other request, or a machine without a C compiler, takes the torch path (``index_select`` +

@@ -1,4 +1,4 @@
-"""The exploration world (SPEC §1–§7): batched, functional, numpy only. Imports nothing else of the project."""
+"""The exploration world (docs/spec.md §1–§7): batched, functional, numpy only. Imports nothing else of the project."""
 from .config import (DIFFICULTY_LEVELS, PENALTIES, WORLD_PRESETS, GeneratorConfig, RewardConfig, WorldConfig,
                      world_preset)
 from .core import StepResult, reset, step

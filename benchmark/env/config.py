@@ -1,4 +1,4 @@
-"""Configuration of the world: every constant of SPEC §1–§7 is a named field here.
+"""Configuration of the world: every constant of docs/spec.md §1–§7 is a named field here.
 
 Presets are named instances (`WORLD_PRESETS`); experiments take the preset name as an option.
 """
@@ -33,7 +33,7 @@ def check_difficulty(difficulty) -> tuple[int, int]:
 
 @dataclass(frozen=True)
 class RewardConfig:
-    """Reward of UAV i at step t (SPEC §5, Eq. 14): alpha*n + safety + landing_failure + energy."""
+    """Reward of UAV i at step t (docs/spec.md §5, Eq. 14): alpha*n + safety + landing_failure + energy."""
 
     alpha: float = 0.4
     """Reward per newly explored cell [ancestor]."""
@@ -54,7 +54,7 @@ class RewardConfig:
 
 @dataclass(frozen=True)
 class GeneratorConfig:
-    """Map generator after MarsExplorer (SPEC §2)."""
+    """Map generator after MarsExplorer (docs/spec.md §2)."""
 
     lattice: int = 3
     """Obstacle anchors on a lattice x lattice grid (3x3 = 9 anchors) [paper]."""
@@ -76,7 +76,7 @@ class GeneratorConfig:
 
 @dataclass(frozen=True)
 class WorldConfig:
-    """The world of SPEC §1–§7. Positions are (x, y) cells; maps are indexed [y, x]."""
+    """The world of docs/spec.md §1–§7. Positions are (x, y) cells; maps are indexed [y, x]."""
 
     size: int = 32
     """M: the grid is M x M cells [paper]."""

@@ -77,7 +77,7 @@ def reset(episodes, config: WorldConfig) -> EnvState:
 
 
 def step(state: EnvState, actions, config: WorldConfig) -> tuple[EnvState, StepResult]:
-    """One synchronous step of every environment (SPEC §3–§5). actions: [E, U] ints in 0..5.
+    """One synchronous step of every environment (docs/spec.md §3–§5). actions: [E, U] ints in 0..5.
 
     Order: safety controller -> move -> energy -> landing / crash -> sensing from the new cells
     (every UAV active during the step scans) -> rewards. Finished environments do not change.

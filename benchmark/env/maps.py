@@ -1,4 +1,4 @@
-"""Maps: the explicit `Scenario`, the difficulty-vector generator (SPEC §2), distance fields and masks.
+"""Maps: the explicit `Scenario`, the difficulty-vector generator (docs/spec.md §2), distance fields and masks.
 
 Maps are boolean arrays indexed [y, x]; cells and positions are (x, y).
 """
@@ -54,7 +54,7 @@ def dilate(mask: np.ndarray, radius: int) -> np.ndarray:
 
 
 def explorable_mask(distance: np.ndarray, sensing_radius: int) -> np.ndarray:
-    """SPEC §6: cells inside the footprint of at least one free cell reachable from the landing zone.
+    """docs/spec.md §6: cells inside the footprint of at least one free cell reachable from the landing zone.
 
     distance: [..., M, M] int (-1 = unreachable). Returns [..., M, M] bool.
     """
@@ -134,7 +134,7 @@ class Scenario:
 
 def generate_maps(seeds, difficulty=(1, 1), size: int = 32,
                   config: GeneratorConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """SPEC §2 for a batch of seeds; map k is a pure function of (seeds[k], difficulty, size).
+    """docs/spec.md §2 for a batch of seeds; map k is a pure function of (seeds[k], difficulty, size).
 
     Returns (obstacles [k, M, M] bool, landing_zone [k, M, M] bool), indexed [y, x]. The random
     parameters are drawn per seed; rasterisation and landing-zone placement are batched.
@@ -181,7 +181,7 @@ def generate_maps(seeds, difficulty=(1, 1), size: int = 32,
 
 def generate_map(seed: int, difficulty=(1, 1), size: int = 32,
                  config: GeneratorConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """SPEC §2: (obstacles [M, M] bool, landing_zone [M, M] bool) as a pure function of (seed, difficulty, size)."""
+    """docs/spec.md §2: (obstacles [M, M] bool, landing_zone [M, M] bool) as a pure function of (seed, difficulty, size)."""
     obstacles, landing = generate_maps([seed], difficulty, size, config)
     return obstacles[0], landing[0]
 

@@ -1,4 +1,4 @@
-"""Episode metrics (SPEC §6) as pure functions of an `EnvState`; each returns one value per env [E]."""
+"""Episode metrics (docs/spec.md §6) as pure functions of an `EnvState`; each returns one value per env [E]."""
 from __future__ import annotations
 
 import numpy as np

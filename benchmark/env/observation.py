@@ -1,4 +1,4 @@
-"""Observation of each UAV (SPEC §7): six M x M channels shared by the team, and its own energy.
+"""Observation of each UAV (docs/spec.md §7): six M x M channels shared by the team, and its own energy.
 
 All six map channels are the same for every UAV of an environment; what differs per UAV is the scalar
 and, once map processing centres the map (agents/), its own position. Maps are indexed [c, y, x].

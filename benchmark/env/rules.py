@@ -1,4 +1,4 @@
-"""The rules of the world as small batched functions (SPEC §3–§5). Shapes: E envs, U UAV slots."""
+"""The rules of the world as small batched functions (docs/spec.md §3–§5). Shapes: E envs, U UAV slots."""
 from __future__ import annotations
 
 from functools import lru_cache
@@ -65,7 +65,7 @@ def flat_cells(position: np.ndarray, size: int) -> np.ndarray:
 
 
 def safety_controller(state: EnvState, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. 13 plus SPEC §3. Returns (applied [E, U] int64, replaced [E, U] bool) for active UAVs.
+    """Eq. 13 plus docs/spec.md §3. Returns (applied [E, U] int64, replaced [E, U] bool) for active UAVs.
 
     A move is replaced by hover when it leaves the map, enters an obstacle, enters the current cell of
     another active UAV, or targets the same free cell as a lower-index UAV's valid move; a landing
@@ -111,7 +111,7 @@ def sense(explored: np.ndarray, position: np.ndarray, scanning: np.ndarray, radi
     explored: [E, M, M] bool (before the step); position: [E, U, 2] (x, y); scanning: [E, U] bool.
     Returns (new explored [E, M, M], newly [E, U] int64): `newly[e, i]` counts cells of UAV i's
     footprint that were unexplored before this step, so two UAVs revealing one cell in the same step
-    are both credited (SPEC §5).
+    are both credited (docs/spec.md §5).
     """
     e, m = explored.shape[0], explored.shape[-1]
     table, on_map = footprint_table(m, radius)

@@ -30,7 +30,7 @@ class EnvState:
     obstacles: np.ndarray             # [E, M, M] bool   true obstacle map
     landing: np.ndarray               # [E, M, M] bool   landing zone
     distance: np.ndarray              # [E, M, M] int32  shortest-path cells to the landing zone, -1 unreachable
-    explorable: np.ndarray            # [E, M, M] bool   SPEC §6 explorable cells
+    explorable: np.ndarray            # [E, M, M] bool   docs/spec.md §6 explorable cells
     walls: np.ndarray                 # [E, M*M+1] bool  obstacles by flat cell y*M+x; last entry = off the map
     landing_center: np.ndarray        # [E, 2]    float64 (x, y) mean of the landing cells
     explored: np.ndarray              # [E, M, M] bool   joint explored map
