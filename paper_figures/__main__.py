@@ -85,7 +85,7 @@ def _parser() -> argparse.ArgumentParser:
     kp = sub.add_parser("kernel-paths", help="the current tables against another kernel path's evaluation "
                                               "(results/kernel_paths/<path>/): differing episodes, moved cells")
     kp.add_argument("experiments", nargs="+", metavar="EXPERIMENT", help="table2, fig3, fig4, fig5 or all")
-    kp.add_argument("--path", default="bf16-amx", help="the folder under results/kernel_paths/ (default bf16-amx)")
+    kp.add_argument("--path", default="bf16-native", help="the folder under results/kernel_paths/ (default bf16-native)")
     _common(kp)
 
     ls = sub.add_parser("list", help="the registry: entries, checkpoints and what exists")

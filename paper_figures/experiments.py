@@ -325,7 +325,7 @@ def episodes_csv(results, experiment: str, entry: str) -> Path:
 
 def kernel_path_csvs(results, experiment: str, entry: str) -> list[Path]:
     """The same entry's per-episode tables from evaluations on other kernel paths, kept beside the
-    current one as ``<results>/kernel_paths/<path>/<experiment>/<entry>.csv`` (e.g. ``bf16-amx``)."""
+    current one as ``<results>/kernel_paths/<path>/<experiment>/<entry>.csv`` (e.g. ``bf16-native``)."""
     return sorted((Path(results) / "kernel_paths").glob(f"*/{experiment}/{entry}.csv"))
 
 

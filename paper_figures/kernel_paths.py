@@ -6,7 +6,7 @@ fp32 elsewhere) can change a rare greedy argmax, and one changed action changes 
 episode. `compare` counts, per entry, the episodes whose outcome differs and, per table cell
 (entry x UAV count), how far the exploration rate and the return rate move.
 
-    python -m paper_figures kernel-paths table2 [--path bf16-amx]   -> results/kernel_paths/<path>/<exp>.md
+    python -m paper_figures kernel-paths table2 [--path bf16-native]   -> results/kernel_paths/<path>/<exp>.md
 """
 from __future__ import annotations
 
