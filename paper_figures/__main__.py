@@ -64,6 +64,8 @@ def _parser() -> argparse.ArgumentParser:
     de.add_argument("--seed", type=int, default=None, help="seed of the check (default: the evaluation's)")
     de.add_argument("--policies", nargs="+", default=None, choices=POLICY_NAMES,
                     help="policies that get thresholds (default rtn half_energy_return frontier)")
+    de.add_argument("--action-selections", nargs="+", default=None, metavar="SEL",
+                    help="action selections of learned entries that get thresholds (default greedy)")
     de.add_argument("--experiments", nargs="+", default=None, help="default all")
     de.add_argument("--out", default=None, help="default <results>/thresholds.csv")
     _common(de)
@@ -110,7 +112,8 @@ def main(argv=None) -> int:
             if args.action == "derive":
                 out, rows = th.derive(args.results, n_ci=th.DEFAULT_N_CI if args.episodes is None else args.episodes,
                                       seed=args.seed, policies=tuple(args.policies or th.DEFAULT_POLICIES),
-                                      experiments=args.experiments, registry=args.registry, out=args.out)
+                                      experiments=args.experiments, registry=args.registry, out=args.out,
+                                      selections=tuple(args.action_selections or th.DEFAULT_SELECTIONS))
                 print(f"wrote {out} ({len(rows)} thresholds)")
                 return 0
             code, _ = th.check(args.results, thresholds=args.thresholds, n_ci=args.episodes, seed=args.seed,

@@ -25,7 +25,8 @@ from .experiments import (DEFAULT_RESULTS, METRICS, Entry, Experiment, atomic_wr
 
 SUMMARY_COLUMNS = ("experiment", "entry", "label", "policy", "variant", "penalty", "difficulty", "uavs", "metric",
                    "value", "ci_lo", "ci_hi", "n", "sd", "successes", "trials", "paper_value", "diff_points",
-                   "status", "preset", "budget", "gradient_steps", "train_wall_s", "checkpoint", "checkpoint_sha256")
+                   "status", "preset", "budget", "gradient_steps", "train_wall_s", "checkpoint", "checkpoint_sha256",
+                   "action_selection")
 """Columns of results/<experiment>/summary.csv (one row per entry x UAV count x metric)."""
 METRIC_TITLES = {"exploration_rate": "Exploration rate", "return_rate": "Return rate"}
 OK = "ok"
@@ -136,6 +137,7 @@ def build_summary(experiment: Experiment, results=DEFAULT_RESULTS, reported: pd.
                 value = c.get("value")
                 rows.append({
                     "experiment": experiment.name, "entry": entry.name, "label": entry.label, "policy": entry.policy,
+                    "action_selection": entry.action_selection,
                     "variant": entry.variant, "penalty": entry.penalty, "difficulty": entry.difficulty_text,
                     "uavs": n, "metric": metric, "value": value, "ci_lo": c.get("ci_lo"), "ci_hi": c.get("ci_hi"),
                     "n": c.get("n"), "sd": c.get("sd"), "successes": c.get("successes"), "trials": c.get("trials"),
@@ -169,7 +171,8 @@ def summary_csv_text(rows) -> str:
 
 
 def read_summary(path) -> pd.DataFrame:
-    return pd.read_csv(path, dtype={"difficulty": str, "variant": str, "checkpoint_sha256": str, "preset": str},
+    return pd.read_csv(path, dtype={"difficulty": str, "variant": str, "checkpoint_sha256": str, "preset": str,
+                                    "action_selection": str},
                        keep_default_na=False, na_values={c: [""] for c in ("value", "ci_lo", "ci_hi", "n", "sd",
                                                                             "successes", "trials", "paper_value",
                                                                             "diff_points", "budget", "train_wall_s",

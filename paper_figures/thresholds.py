@@ -44,6 +44,9 @@ from .tables import OK, read_summary
 Z = 1.959963984540054  # two-sided 95 % normal quantile
 DEFAULT_N_CI = 10
 DEFAULT_POLICIES = ("rtn", "half_energy_return", "frontier")
+#: The action selections of learned entries that get thresholds: greedy only, so that the check evaluates
+#: each shipped checkpoint once (the Eq. 28 rows double the evaluation time; pass more to guard them).
+DEFAULT_SELECTIONS = ("greedy",)
 THRESHOLD_COLUMNS = ("experiment", "policy", "entry", "uavs", "metric", "threshold", "derived_from", "margin",
                      "rule", "n_ci", "seed", "penalty", "difficulty", "checkpoint", "checkpoint_sha256",
                      "full_value", "full_ci_lo", "check_set_value")
@@ -93,7 +96,7 @@ def _table_value(path: Path, uavs: int, metric: str, n_ci: int, seed: int):
 
 
 def derive(results=DEFAULT_RESULTS, *, n_ci: int = DEFAULT_N_CI, seed: int | None = None, policies=DEFAULT_POLICIES,
-           experiments=None, registry=None, out=None) -> tuple[Path, list[dict]]:
+           experiments=None, registry=None, out=None, selections=DEFAULT_SELECTIONS) -> tuple[Path, list[dict]]:
     results = Path(results)
     if int(n_ci) <= 0:
         raise ValueError(f"--episodes={n_ci} must be > 0")
@@ -108,6 +111,9 @@ def derive(results=DEFAULT_RESULTS, *, n_ci: int = DEFAULT_N_CI, seed: int | Non
         exp_seed = exp.seed if seed is None else int(seed)
         for r in summary.itertuples():
             if r.status != OK or pd.isna(r.value) or r.policy not in policies:
+                continue
+            selection = exp.entry(r.entry).action_selection
+            if selection and selection not in selections:
                 continue
             n = int(r.n)
             if r.metric == "exploration_rate":

@@ -425,3 +425,21 @@ def test_transfer_entries_accept_the_training_difficulty_only():
     assert "trained at difficulty [2, 2] (registry: [1, 1])" in _check_trained_for(transfer, {**info, "difficulty": [2, 2]})
     assert _check_trained_for(own, {**info, "difficulty": [2, 2]}) is None
     assert "registry: [2, 2]" in _check_trained_for(own, {**info, "difficulty": [1, 1]})
+
+
+def test_thresholds_guard_greedy_entries_unless_asked(tmp_path):
+    """By default only greedy learned entries (and the baselines) get thresholds; --action-selections adds
+    the Eq. 28 twins."""
+    results = tmp_path / "results"
+    frames = table2_inputs(results)
+    twin = frames["global_local+centering"].assign(action_selection="softmax:0.1")
+    write_episodes(results, "table2", "global_local+centering@softmax0.1", twin)
+    assert main(["report", "table2", "--results", str(results), "--no-figures"]) == 0
+    s = read_summary(results, "table2")
+    assert set(s[s.entry == "global_local+centering@softmax0.1"].action_selection) == {"softmax:0.1"}
+    assert main(["thresholds", "derive", "--results", str(results), "--episodes", "5"]) == 0
+    th = pd.read_csv(results / "thresholds.csv")
+    assert "global_local+centering" in set(th.entry) and "global_local+centering@softmax0.1" not in set(th.entry)
+    assert main(["thresholds", "derive", "--results", str(results), "--episodes", "5",
+                 "--action-selections", "greedy", "softmax:0.1"]) == 0
+    assert "global_local+centering@softmax0.1" in set(pd.read_csv(results / "thresholds.csv").entry)
