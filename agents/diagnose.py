@@ -84,7 +84,12 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main_diagnose(argv=None) -> int:
-    args = _parser().parse_args(sys.argv[1:] if argv is None else argv)
+    """The landing probe; ``diagnose failures ...`` classifies crashes instead (`benchmark.failures`)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["failures"]:
+        from benchmark.failures import main_failures
+        return main_failures(argv[1:])
+    args = _parser().parse_args(argv)
     if args.episodes < 1 or not 1 <= args.uavs <= 6:
         print(f"error: --episodes must be >= 1 and --uavs in 1..6 (got {args.episodes}, {args.uavs})", file=sys.stderr)
         return 2

@@ -13,7 +13,8 @@ COMMANDS = {
     "evaluate": ("benchmark.evaluate", "evaluate a policy on seeded episodes"),
     "replay": ("benchmark.recording", "convert an MCAP recording to Rerun"),
     "recover": ("benchmark.recording", "salvage a truncated MCAP recording"),
-    "diagnose": ("agents.diagnose", "landing probe: would a trained agent land if it were home?"),
+    "diagnose": ("agents.diagnose", "landing probe (would a trained agent land if it were home?); "
+                                    "'diagnose failures': why UAVs crash (loops, blocked, turned too late)"),
     "sweep": ("benchmark.sweep", "train and evaluate a grid of configurations"),
 }
 

@@ -1,0 +1,258 @@
+"""Why UAVs fail to come home: every crashed UAV of seeded episodes, classified (any policy).
+
+`Trajectories` is a recorder for `benchmark.evaluate.run_episodes`: it keeps every UAV's cell,
+energy, shortest-path distance home and safety replacements at every step. `crash_records` turns
+them into one row per crashed UAV:
+
+* ``crash_x, crash_y``, ``distance_at_crash``: where it ran dry and how far from the landing zone;
+* ``last_home_step``, ``energy_then``, ``distance_then``: the last step at which it could still get
+  home and land (energy >= distance + 1: one unit per move and one for landing; docs/spec.md §4);
+* ``loop_steps``, ``loop_cells``: its longest final stretch spent within at most `LOOP_CELLS`
+  distinct cells (the steps before the crash), and how many cells that stretch covered;
+* ``safety_last``: safety-controller replacements of its actions in its last `LOOP_STEPS` steps;
+* ``cause``: the first that applies of
+
+  - ``blocked``: at least half of its last `LOOP_STEPS` actions were replaced by the safety controller;
+  - ``loop``: it spent its last >= `LOOP_STEPS` steps within <= `LOOP_CELLS` cells and could still get
+    home when that stretch began;
+  - ``turned too late``: after its last chance it closed in on home on most steps (it was on its way);
+  - ``other``.
+
+`python -m benchmark diagnose failures` prints the table per action selection and UAV count and
+draws one figure (docs: README "Why greedy RTN-Explorer fails").
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+__all__ = ["Trajectories", "crash_records", "classify", "failure_table", "LOOP_STEPS", "LOOP_CELLS", "CAUSES",
+           "main_failures"]
+
+#: A loop: the last LOOP_STEPS or more steps of a crashed UAV within at most LOOP_CELLS distinct cells.
+LOOP_STEPS = 30
+LOOP_CELLS = 8
+CAUSES = ("blocked", "loop", "turned too late", "other")
+
+
+@dataclass
+class Trajectories:
+    """Recorder hooks for `run_episodes`: per (env, UAV) the lists of cells, energies, distances home and
+    safety replacements, one entry per step the UAV was active (before the step), plus its end state."""
+
+    cells: dict = field(default_factory=dict)       # (env, uav) -> [(x, y), ...]
+    energy: dict = field(default_factory=dict)      # (env, uav) -> [energy, ...]
+    distance: dict = field(default_factory=dict)    # (env, uav) -> [cells to the landing zone, ...]
+    replaced: dict = field(default_factory=dict)    # (env, uav) -> [0/1 per step, ...]
+    final: list = field(default_factory=list)       # (env, episode id, uavs, crashed [U], position [U, 2], distance map)
+
+    def begin(self, state, envs):
+        pass
+
+    def step(self, prev, new, result, running):
+        for e in running:
+            for u in np.flatnonzero(prev.active[e]):
+                x, y = (int(v) for v in prev.position[e, u])
+                key = (int(prev.episode_id[e]), int(u))
+                self.cells.setdefault(key, []).append((x, y))
+                self.energy.setdefault(key, []).append(int(prev.energy[e, u]))
+                self.distance.setdefault(key, []).append(int(prev.distance[e, y, x]))
+                self.replaced.setdefault(key, []).append(int(result.replaced[e, u]))
+
+    def end(self, final, envs, metrics):
+        for e in envs:
+            self.final.append((int(final.episode_id[e]), int(final.present[e].sum()), final.crashed[e].copy(),
+                               final.position[e].copy(), final.distance[e]))
+
+    def close(self):
+        pass
+
+
+def _final_stretch(cells: list[tuple[int, int]], max_cells: int) -> tuple[int, int]:
+    """(length, distinct cells) of the longest final run of `cells` within at most max_cells cells."""
+    seen: set = set()
+    n = 0
+    for c in reversed(cells):
+        if c not in seen and len(seen) == max_cells:
+            break
+        seen.add(c)
+        n += 1
+    return n, len(seen)
+
+
+def classify(cells, energy, distance, replaced) -> dict:
+    """The failure record of one crashed UAV from its per-step lists (see the module docstring)."""
+    margin = np.asarray(energy) - np.asarray(distance) - 1  # >= 0: it could still get home and land
+    ok = np.flatnonzero((margin >= 0) & (np.asarray(distance) >= 0))
+    last = int(ok[-1]) if ok.size else -1
+    loop_steps, loop_cells = _final_stretch(cells, LOOP_CELLS)
+    start = len(cells) - loop_steps
+    recent = replaced[-LOOP_STEPS:]
+    after = np.diff(np.asarray(distance[last:], dtype=np.int64)) if last >= 0 else np.array([])
+    if len(recent) and sum(recent) >= len(recent) / 2:
+        cause = "blocked"
+    elif loop_steps >= LOOP_STEPS and 0 <= start < len(margin) and margin[start] >= 0:
+        cause = "loop"
+    elif after.size and (after < 0).mean() > 0.5:
+        cause = "turned too late"
+    else:
+        cause = "other"
+    return {"steps_flown": len(cells), "last_home_step": last,
+            "energy_then": int(energy[last]) if last >= 0 else -1,
+            "distance_then": int(distance[last]) if last >= 0 else -1,
+            "loop_steps": int(loop_steps), "loop_cells": int(loop_cells),
+            "loop_start_margin": int(margin[start]) if 0 <= start < len(margin) else -1,
+            "safety_total": int(sum(replaced)), "safety_last": int(sum(recent)), "cause": cause}
+
+
+def crash_records(traj: Trajectories) -> pd.DataFrame:
+    """One row per crashed UAV of the recorded episodes (episode, uav, crash cell, `classify`'s fields)."""
+    rows = []
+    for episode, uavs, crashed, position, dist in traj.final:
+        for u in np.flatnonzero(crashed):
+            key = (episode, int(u))
+            x, y = (int(v) for v in position[u])
+            rows.append({"episode": episode, "uav": int(u), "uavs": uavs, "crash_x": x, "crash_y": y,
+                         "distance_at_crash": int(dist[y, x]),
+                         **classify(traj.cells[key], traj.energy[key], traj.distance[key], traj.replaced[key])})
+    cols = ["episode", "uav", "uavs", "crash_x", "crash_y", "distance_at_crash", "steps_flown", "last_home_step",
+            "energy_then", "distance_then", "loop_steps", "loop_cells", "loop_start_margin", "safety_total",
+            "safety_last", "cause"]
+    return pd.DataFrame(rows, columns=cols)
+
+
+def analyse(policy, *, uavs, episodes: int, seed: int, difficulty, world: str, penalty: str,
+            batch_size: int = 256) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """(per-episode results of `benchmark.evaluate.evaluate`, crash records with their UAV count)."""
+    from .evaluate import evaluate
+
+    frames = []
+    results = []
+    for n in uavs:
+        traj = Trajectories()
+        results.append(evaluate(policy, uavs=(n,), episodes=episodes, seed=seed, difficulty=difficulty, world=world,
+                                penalty=penalty, batch_size=batch_size, recorder=traj, progress=False))
+        frames.append(crash_records(traj))
+    return pd.concat(results, ignore_index=True), pd.concat(frames, ignore_index=True)
+
+
+def failure_table(episodes: pd.DataFrame, crashes: pd.DataFrame) -> pd.DataFrame:
+    """Per (action selection, UAV count): launched, returned %, crashed, each cause's count and the
+    medians of a loop's length and of the energy and distance home when it began."""
+    rows = []
+    for (sel, n), part in episodes.groupby(["action_selection", "uavs"], sort=False):
+        c = crashes[(crashes["action_selection"] == sel) & (crashes["uavs"] == n)]
+        loops = c[c["cause"] == "loop"]
+        launched = int(part["launched"].sum())
+        rows.append({"action_selection": sel, "uavs": int(n), "launched": launched,
+                     "return %": 100 * part["returned"].sum() / max(launched, 1), "crashed": len(c),
+                     **{cause: int((c["cause"] == cause).sum()) for cause in CAUSES},
+                     "loop % of UAVs": 100 * len(loops) / max(launched, 1),
+                     "median loop steps": float(loops["loop_steps"].median()) if len(loops) else float("nan"),
+                     "median margin at loop start": float(loops["loop_start_margin"].median()) if len(loops)
+                     else float("nan")})
+    return pd.DataFrame(rows)
+
+
+def draw(table: pd.DataFrame, path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 4))
+    labels = [f"{r['action_selection']}\n{r['uavs']} UAVs" for _, r in table.iterrows()]
+    bottom = np.zeros(len(table))
+    for cause, colour in zip(CAUSES, ("tab:orange", "tab:red", "tab:blue", "tab:gray")):
+        share = 100 * table[cause].to_numpy() / np.maximum(table["launched"].to_numpy(), 1)
+        ax.bar(labels, share, bottom=bottom, label=cause, color=colour)
+        bottom += share
+    ax.set_ylabel("crashed UAVs, % of launched")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main_failures(argv=None) -> int:
+    """`python -m benchmark diagnose failures`: classify the crashes of a policy under each action selection."""
+    from benchmark.env.config import PENALTIES, WORLD_PRESETS, check_difficulty
+
+    from .registry import POLICY_NAMES, make_policy
+
+    p = argparse.ArgumentParser(prog="python -m benchmark diagnose failures", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--policy", default="rtn", help=f"policy name: {', '.join(POLICY_NAMES)} (default rtn)")
+    p.add_argument("--checkpoint", default=None, help="checkpoint of a learned policy")
+    p.add_argument("--action-selections", nargs="+", default=None, metavar="SEL",
+                   help="of a learned policy (default: greedy softmax:0.1)")
+    p.add_argument("--uavs", type=int, nargs="+", default=[2, 4, 6])
+    p.add_argument("--episodes", type=int, default=40, help="episodes per UAV count (default 40)")
+    p.add_argument("--seed", type=int, default=2_000_000,
+                   help="episode stream (default 2,000,000: the validation stream, not the tables' seed 0)")
+    p.add_argument("--difficulty", type=int, nargs=2, default=[1, 1])
+    p.add_argument("--penalty", default="shortest_path", help=f"{', '.join(PENALTIES)}")
+    p.add_argument("--world", default="paper", help=f"{', '.join(WORLD_PRESETS)}")
+    p.add_argument("--out", default=None, help="folder for crashes.csv, table.csv, table.md and failures.png")
+    p.add_argument("--force", action="store_true", help="overwrite files in --out")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    args = p.parse_args(sys.argv[1:] if argv is None else argv)
+    if args.policy not in POLICY_NAMES:
+        p.error(f"--policy={args.policy!r}; allowed values: {', '.join(POLICY_NAMES)}")
+    if args.penalty not in PENALTIES or args.world not in WORLD_PRESETS:
+        p.error(f"--penalty / --world: allowed values {', '.join(PENALTIES)} / {', '.join(WORLD_PRESETS)}")
+    if args.episodes < 1:
+        p.error("--episodes must be >= 1")
+    out = Path(args.out) if args.out else None
+    names = ("crashes.csv", "table.csv", "table.md", "failures.png")
+    if out is not None and not args.force and any((out / n).exists() for n in names):
+        p.error(f"--out {out} already holds results; pass --force to overwrite")
+    learned = args.policy == "rtn" or args.checkpoint is not None
+    selections = args.action_selections or (["greedy", "softmax:0.1"] if learned else [None])
+    import torch
+
+    torch.set_num_threads(max(1, args.threads))
+    from .env import world_preset
+
+    difficulty = check_difficulty(args.difficulty)
+    config = world_preset(args.world, args.penalty)
+    episodes, crashes = [], []
+    for sel in selections:
+        try:
+            policy = make_policy(args.policy, checkpoint=args.checkpoint, world_config=config, seed=args.seed,
+                                 device="cpu", action_selection=sel)
+        except (ValueError, OSError, RuntimeError) as err:
+            p.error(f"--policy {args.policy}: {err}")
+        ep, cr = analyse(policy, uavs=args.uavs, episodes=args.episodes, seed=args.seed, difficulty=difficulty,
+                         world=args.world, penalty=args.penalty)
+        name = sel or ""
+        ep["action_selection"] = name
+        cr.insert(0, "action_selection", name)
+        episodes.append(ep)
+        crashes.append(cr)
+    episodes, crashes = pd.concat(episodes, ignore_index=True), pd.concat(crashes, ignore_index=True)
+    table = failure_table(episodes, crashes)
+    text = table.to_string(index=False, float_format=lambda v: f"{v:.1f}")
+    print(text)
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        crashes.to_csv(out / "crashes.csv", index=False)
+        table.to_csv(out / "table.csv", index=False)
+        command = "python -m benchmark diagnose failures " + " ".join(sys.argv[1:] if argv is None else argv)
+        (out / "table.md").write_text(
+            f"# Why UAVs crash: {args.policy} {args.checkpoint or ''}\n\nGenerated by `{command}`; "
+            f"{args.episodes} episodes per UAV count of seed {args.seed}, difficulty {list(difficulty)}. A loop: the "
+            f"last >= {LOOP_STEPS} steps within <= {LOOP_CELLS} cells, begun with the energy to get home "
+            "(`benchmark/failures.py`).\n\n```\n" + text + "\n```\n\n" + json.dumps(
+                {"checkpoint": args.checkpoint, "seed": args.seed, "uavs": args.uavs}) + "\n")
+        draw(table, out / "failures.png", f"{args.policy} {Path(args.checkpoint).parent.name if args.checkpoint else ''}"
+             f" (seed {args.seed}, {args.episodes} episodes per count)")
+        print(f"wrote {out}/crashes.csv, table.csv, table.md, failures.png")
+    return 0
