@@ -26,6 +26,7 @@ from dataclasses import asdict, dataclass, fields, replace
 
 from agents.processing import validate_variant
 from benchmark.env.config import PENALTIES, WORLD_PRESETS, check_choice, check_difficulty
+from benchmark.policy import ActionSelection
 
 __all__ = ["TrainConfig", "PRESETS", "PRECISIONS", "COMPILE_MODES", "make_config", "config_from_dict", "parse_field",
            "preset_names"]
@@ -158,9 +159,12 @@ class TrainConfig:
     stats_window: int = 100
     """Exploration and return rates in metrics.csv are pooled over this many latest finished episodes."""
     eval_episodes: int = 100
-    """Greedy-policy episodes of the final evaluation (and of each periodic one); 0 disables it."""
+    """Episodes of the final evaluation (and of each periodic one), per action selection; 0 disables it."""
     eval_interval: int = 0
-    """Greedy evaluation every this many gradient steps (0: only at the end)."""
+    """Evaluation every this many gradient steps (0: only at the end)."""
+    eval_action_selections: tuple[str, ...] = ("greedy",)
+    """How the evaluations during training pick actions (benchmark.policy.ActionSelection texts: greedy,
+    softmax:BETA, epsilon:EPS), one eval.csv row each, on the validation stream seed + eval_seed_offset."""
     record_every: int = 0
     """Record every training episode whose stream index is a multiple of this to an MCAP file under
     <run>/recordings/ (benchmark.recording; one file per session of the run); 0 records nothing."""
@@ -174,6 +178,16 @@ class TrainConfig:
         check_choice("precision", self.precision, PRECISIONS)
         check_choice("compile_mode", self.compile_mode, COMPILE_MODES)
         object.__setattr__(self, "difficulty", check_difficulty(self.difficulty))
+        selections = self.eval_action_selections
+        if isinstance(selections, str):  # "greedy,softmax:0.1"
+            selections = selections.split(",")
+        try:
+            selections = tuple(str(ActionSelection.parse(s)) for s in selections)
+        except ValueError as err:
+            raise ValueError(f"eval_action_selections={self.eval_action_selections!r}: {err}") from None
+        if not selections:
+            raise ValueError("eval_action_selections: give at least one (e.g. greedy)")
+        object.__setattr__(self, "eval_action_selections", selections)
         positive = ("buffer_size", "batch_size", "num_envs", "checkpoint_interval", "log_interval",
                     "stats_window", "keep_checkpoints", "inference_pad", "global_cell", "local_size")
         for name in positive:
@@ -211,6 +225,7 @@ class TrainConfig:
         """JSON-able dict of every field (difficulty as a list)."""
         d = asdict(self)
         d["difficulty"] = list(self.difficulty)
+        d["eval_action_selections"] = list(self.eval_action_selections)
         return d
 
 
@@ -224,6 +239,8 @@ def config_from_dict(d: dict) -> TrainConfig:
     d.setdefault("action_mask", False)  # configs written before the field existed trained without it
     if "difficulty" in d:
         d["difficulty"] = tuple(d["difficulty"])
+    if "eval_action_selections" in d:
+        d["eval_action_selections"] = tuple(d["eval_action_selections"])
     return TrainConfig(**d)
 
 
@@ -255,6 +272,7 @@ CPU = replace(
     log_interval=1_000,
     eval_episodes=100,
     eval_interval=25_000,
+    eval_action_selections=("greedy", "softmax:0.1"),
     stats_window=100,
 )
 """`cpu`: the recipe for about 1.5 hours on this 2-core CPU (about 1.2-1.4 h with 1 thread at 45-52
@@ -282,8 +300,8 @@ from `paper`, every one of them:
   steps/s as soon as another process competes for a core (every parallel region waits for the
   descheduled thread), while 1 thread keeps most of its speed. Use
   ``--threads 2`` on a dedicated machine;
-* run management: checkpoint every 10,000 gradient steps, greedy evaluation of 100 episodes every
-  25,000 gradient steps.
+* run management: checkpoint every 10,000 gradient steps, evaluation of 100 validation episodes every
+  25,000 gradient steps, greedy and under Eq. 28 (beta 0.1).
 
 Unchanged: gamma, tau, Adam(amsgrad, eps), buffer 50,000, batch 128, beta 0.1, prefill half the
 buffer with uniform random actions, the action mask of Eq. 5, the network, the processing, the world.
@@ -329,7 +347,7 @@ def parse_field(name: str, value):
     """A TrainConfig field's value from text (`--set NAME=VALUE`) or a JSON value, typed by the field.
 
     bool: true/false, 1/0, yes/no, on/off; int: an integral number ("200000", "2e5"); float; tuple of
-    ints: comma-separated ("1,2") or a list; str: as given. Raises ValueError naming the field and,
+    ints or of names: comma-separated ("1,2", "greedy,softmax:0.1") or a list; str: as given. Raises ValueError naming the field and,
     for an unknown one, the valid names. The one parser of `python -m benchmark train --set` and
     `python -m benchmark sweep --set` (and of a sweep config file's "set")."""
     kinds = {f.name: type(getattr(PRESETS["paper"], f.name)) for f in fields(TrainConfig)}
@@ -352,6 +370,8 @@ def parse_field(name: str, value):
             return float(text)
         if kind is tuple:
             items = text.split(",") if isinstance(text, str) else list(text)
+            if isinstance(getattr(PRESETS["paper"], name)[0], str):  # a tuple of names
+                return tuple(str(v).strip() for v in items)
             return tuple(_parse_int(v) for v in items)
         if not isinstance(text, str):
             raise ValueError

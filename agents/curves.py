@@ -36,10 +36,14 @@ def plot_run(run_dir: str | Path, out: str | Path | None = None) -> Path:
     axes[2].set_title("behaviour policy (latest episodes), %")
     axes[2].legend()
     if evals is not None and len(evals):
-        axes[3].plot(evals["grad_step"], 100 * evals["exploration_rate"], "o-", label="exploration")
-        axes[3].plot(evals["grad_step"], 100 * evals["return_rate"], "s-", label="return")
-        axes[3].legend()
-    axes[3].set_title("greedy evaluation, %")
+        if "action_selection" not in evals.columns:  # written before the column existed: greedy
+            evals = evals.assign(action_selection="greedy")
+        for i, (selection, part) in enumerate(evals.groupby("action_selection", sort=False)):
+            dash = "-" if i == 0 else "--"
+            axes[3].plot(part["grad_step"], 100 * part["exploration_rate"], "o" + dash, label=f"exploration, {selection}")
+            axes[3].plot(part["grad_step"], 100 * part["return_rate"], "s" + dash, label=f"return, {selection}")
+        axes[3].legend(fontsize=7)
+    axes[3].set_title("evaluation (validation episodes), %")
     for ax in axes:
         ax.set_xlabel("gradient step")
         ax.grid(alpha=0.3)

@@ -66,7 +66,9 @@ from agents.policy import (LAND, RTNPolicy, acting_copy, batched_q, landing_avai
                            world_energy_scale)
 from agents.replay import ReplayBuffer
 from benchmark.env import NUM_ACTIONS, EnvState, VectorEnv, observe, world_preset
+from benchmark.env.maps import sample_episodes
 from benchmark.env.metrics import episode_metrics
+from benchmark.evaluate import run_episodes
 
 __all__ = ["ddqn_target", "td_loss", "softmax_policy", "soft_update_", "Trainer", "train", "resume", "evaluate",
            "METRICS_COLUMNS", "EVAL_COLUMNS"]
@@ -113,7 +115,7 @@ METRICS_COLUMNS = ("grad_step", "env_steps", "transitions", "episodes", "loss", 
 episode columns are pooled over the latest `stats_window` finished episodes (return rate = returned /
 launched UAVs, episode_return = mean undiscounted return per UAV); the rates are since the previous row."""
 EVAL_COLUMNS = ("grad_step", "episodes", "exploration_rate", "return_rate", "returned", "launched", "mean_steps",
-                "wall_s")
+                "wall_s", "action_selection")
 TIMING_COLUMNS = ("transitions_per_s", "grad_steps_per_s", "wall_s")
 
 
@@ -186,12 +188,36 @@ def _truncate_csv(path: Path, max_step: int) -> None:
 
 def _append_csv(path: Path, columns, row: dict) -> None:
     new = not path.is_file() or path.stat().st_size == 0
+    if not new:
+        _add_missing_columns(path, columns)
     with open(path, "a", newline="") as f:
         w = csv.writer(f)
         if new:
             w.writerow(columns)
         w.writerow([_fmt(row[c]) for c in columns])
         f.flush()
+
+
+#: What a column added to a run's CSV later held before it existed (evaluations were greedy then).
+_EARLIER_VALUE = {"action_selection": "greedy"}
+
+
+def _add_missing_columns(path: Path, columns) -> None:
+    """Rewrite a CSV written before some of `columns` existed with them (earlier rows: `_EARLIER_VALUE`)."""
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    header = rows[0]
+    if header == list(columns):
+        return
+    missing = [c for c in columns if c not in header]
+    if not missing or any(c not in columns for c in header):
+        return
+    out = [list(columns)] + [[dict(zip(header, r)).get(c, _EARLIER_VALUE.get(c, "")) for c in columns]
+                             for r in rows[1:] if r]
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with open(tmp, "w", newline="") as f:
+        csv.writer(f).writerows(out)
+    os.replace(tmp, path)
 
 
 def default_run_dir(cfg: TrainConfig, root: str | Path = "runs") -> Path:
@@ -206,20 +232,12 @@ def default_run_dir(cfg: TrainConfig, root: str | Path = "runs") -> Path:
 
 def evaluate(policy, world, difficulty, episodes: int, seed: int, num_uavs: int | None = None,
              max_envs: int = 100) -> dict:
-    """Run episodes 0..episodes-1 of seed stream `seed` with `policy`; pooled metrics.
-
-    Batches of at most `max_envs` environments without auto-reset; every episode runs to its end.
-    """
+    """Run episodes 0..episodes-1 of seed stream `seed` with `policy` (the harness's `run_episodes`, in
+    batches of at most `max_envs`); pooled metrics. num_uavs None: each episode's team size from the stream."""
     expl, returned, launched, steps = [], 0, 0, []
     for start in range(0, episodes, max_envs):
-        n = min(max_envs, episodes - start)
-        env = VectorEnv(n, world, seed=seed, difficulty=difficulty, num_uavs=num_uavs, first_episode=start,
-                        stride=1, auto_reset=False)
-        state = env.reset()
-        policy.begin(state, np.arange(n))
-        while not state.done.all():
-            state, _, _ = env.step(policy.act(state, observe(state, world)))
-        m = episode_metrics(state)
+        ids = np.arange(start, min(start + max_envs, episodes))
+        _, m = run_episodes(policy, sample_episodes(seed, ids, world, difficulty, num_uavs=num_uavs), world)
         expl.extend(m["exploration_rate"].tolist())
         returned += int(m["returned"].sum())
         launched += int(m["launched"].sum())
@@ -498,7 +516,9 @@ class Trainer:
         return self.run_dir
 
     def _now(self) -> float:
-        return self.elapsed + time.perf_counter() - self._t0
+        """Wall-clock seconds of the run so far (earlier processes' and, inside `run`, this one's)."""
+        t0 = getattr(self, "_t0", None)
+        return self.elapsed if t0 is None else self.elapsed + time.perf_counter() - t0
 
     def _crossed(self, last: int, interval: int) -> bool:
         return interval > 0 and self.grad_steps // interval > last // interval
@@ -554,20 +574,26 @@ class Trainer:
                             ret=f"{row['return_rate']:.3f}", tps=f"{row['transitions_per_s']:.0f}", refresh=False)
         return row
 
-    def policy(self) -> RTNPolicy:
+    def policy(self, action_selection: str = "greedy", seed: int = 0) -> RTNPolicy:
         return RTNPolicy(self.online, self.cfg, device=self.device, precision=self.precision,
                          channels_last=self.cfg.channels_last, pad=self.cfg.inference_pad,
-                         energy_scale=self.energy_scale)
+                         energy_scale=self.energy_scale, action_selection=action_selection, seed=seed)
 
     def evaluate_now(self) -> dict:
+        """Evaluate on the validation stream (seed + eval_seed_offset) under every one of
+        cfg.eval_action_selections (one eval.csv row each); returns the first's row."""
         cfg = self.cfg
-        res = evaluate(self.policy(), self.world, cfg.difficulty, cfg.eval_episodes, cfg.seed + cfg.eval_seed_offset)
+        seed = cfg.seed + cfg.eval_seed_offset
+        rows = []
+        for selection in cfg.eval_action_selections:
+            res = evaluate(self.policy(selection, seed), self.world, cfg.difficulty, cfg.eval_episodes, seed)
+            rows.append({"grad_step": self.grad_steps, **res, "wall_s": self._now(), "action_selection": selection})
         self.online.train()
-        res = {"grad_step": self.grad_steps, **res, "wall_s": self._now()}
         self.last_eval = self.grad_steps
         if self.run_dir is not None:
-            _append_csv(self.run_dir / "eval.csv", EVAL_COLUMNS, res)
-        return res
+            for res in rows:
+                _append_csv(self.run_dir / "eval.csv", EVAL_COLUMNS, res)
+        return rows[0]
 
     # ------------------------------------------------------------------------------------------
     # checkpoints
@@ -578,7 +604,7 @@ class Trainer:
             "network": network_info(self.online),
             "counters": {"grad_steps": self.grad_steps, "env_steps": self.env_steps, "transitions": self.transitions,
                          "episodes": self.episodes, "collect_steps": self.collect_steps, "budget": self.budget,
-                         "elapsed": self._now() if hasattr(self, "_t0") else self.elapsed,
+                         "elapsed": self._now(),
                          "last_log": self.last_log, "last_ckpt": self.grad_steps, "last_eval": self.last_eval,
                          "acc": self._acc.detach().cpu().clone()},
             "online": {k: v.detach().cpu().clone() for k, v in self.online.state_dict().items()},

@@ -548,3 +548,38 @@ def test_train_refuses_a_non_empty_folder_and_leaves_nothing_half_made(tmp_path,
         with pytest.raises(RuntimeError, match="a kernel failed"):
             train(cfg, out, progress=False)
         assert (not out.exists()) if made else (out.is_dir() and not any(out.iterdir()))
+
+
+def test_in_training_evaluation_runs_each_action_selection_on_the_validation_stream(tmp_path):
+    """One eval.csv row per cfg.eval_action_selections entry; the harness's episodes are those the
+    VectorEnv of the same stream plays; an eval.csv written before the column existed is migrated
+    (its rows were greedy evaluations)."""
+    from agents.trainer import Trainer, _append_csv, evaluate
+    from benchmark.env import VectorEnv, observe
+    from benchmark.env.metrics import episode_metrics
+
+    cfg = make_config("smoke", world="tight", eval_episodes=3, eval_action_selections="greedy,softmax:0.1")
+    assert cfg.eval_action_selections == ("greedy", "softmax:0.1")
+    t = Trainer(cfg, tmp_path, progress=False)
+    first = t.evaluate_now()
+    rows = _rows(tmp_path / "eval.csv")
+    assert [r["action_selection"] for r in rows] == ["greedy", "softmax:0.1"] and first["action_selection"] == "greedy"
+    # the same episodes as a VectorEnv of the validation stream, one environment per episode
+    seed = cfg.seed + cfg.eval_seed_offset
+    env = VectorEnv(3, t.world, seed=seed, difficulty=cfg.difficulty, num_uavs=None, stride=1, auto_reset=False)
+    state, pol = env.reset(), t.policy()
+    while not state.done.all():
+        state, _, _ = env.step(pol.act(state, observe(state, t.world)))
+    m = episode_metrics(state)
+    res = evaluate(t.policy(), t.world, cfg.difficulty, 3, seed)
+    assert res["exploration_rate"] == pytest.approx(float(np.mean(m["exploration_rate"])), abs=1e-12)
+    assert res["returned"] == int(m["returned"].sum()) and float(rows[0]["exploration_rate"]) == pytest.approx(
+        res["exploration_rate"], abs=1e-9)
+    old = tmp_path / "old.csv"
+    old.write_text("grad_step,episodes,exploration_rate,return_rate,returned,launched,mean_steps,wall_s\n"
+                   "100,3,0.5,0.5,3,6,200,1.0\n")
+    _append_csv(old, EVAL_COLUMNS, {**first, "grad_step": 200})
+    rows = _rows(old)
+    assert list(rows[0]) == list(EVAL_COLUMNS) and [r["action_selection"] for r in rows] == ["greedy", "greedy"]
+    with pytest.raises(ValueError, match="eval_action_selections"):
+        make_config("smoke", eval_action_selections=("argmax",))
