@@ -8,9 +8,11 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import os
 import platform
 import statistics
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -105,10 +107,11 @@ def _episodes_per_min(policy, config: WorldConfig, episodes: int, uavs: int, rep
     return statistics.median(rates)
 
 
-def _agent_steps_per_s(num_envs: int, uavs: int, iters: int, repeats: int, precision: str = "bf16") -> float:
+def _agent_steps_per_s(num_envs: int, uavs: int, iters: int, repeats: int, precision: str = "auto") -> float:
     """Greedy `RTNPolicy.act` over every active UAV of `num_envs` envs (random weights: the speed does
-    not depend on them): agent-steps per second. precision: that of the policy (a checkpoint runs in
-    its training precision; the `cpu` preset trains in bf16, `paper` in fp32)."""
+    not depend on them) of a bf16-trained agent (the `cpu` preset's): agent-steps per second.
+    precision: "auto" (what such a checkpoint runs in here: bf16 where native, else fp32), "bf16"
+    (emulated where not native) or "fp32"."""
     from agents.network import QNetwork
     from agents.policy import RTNPolicy
 
@@ -117,8 +120,8 @@ def _agent_steps_per_s(num_envs: int, uavs: int, iters: int, repeats: int, preci
     config = WorldConfig()
     state = reset(sample_episodes(0, np.arange(num_envs), config, num_uavs=uavs), config)
     variant = "global_local+centering"
-    policy = RTNPolicy(QNetwork(variant).eval(), {"variant": variant, "precision": precision, "channels_last": True},
-                       device="cpu")
+    policy = RTNPolicy(QNetwork(variant).eval(), {"variant": variant, "precision": "bf16", "channels_last": True},
+                       device="cpu", precision=precision)
     obs = observe(state, config)
     policy.begin(state, np.arange(num_envs))
     agents_per_call = int(state.active.sum())
@@ -134,8 +137,11 @@ def _agent_steps_per_s(num_envs: int, uavs: int, iters: int, repeats: int, preci
 
 def bench_eval(quick: bool = False, repeats: int = 5) -> dict:
     """Speed of evaluation: baseline episodes per minute (4 UAVs, batched) and greedy RTN-Explorer
-    agent-steps per second (64 envs x 4 UAVs in one batch, bf16 and fp32)."""
+    agent-steps per second (64 envs x 4 UAVs in one batch): ``eval_agent_steps_per_s`` in the precision
+    a bf16 checkpoint runs in on this machine (``eval_precision_chosen``), and both paths, bf16 and fp32."""
     import torch
+
+    from agents.fast.kernels import resolve_precision
 
     from .env import world_preset
     from .registry import make_policy
@@ -147,7 +153,9 @@ def bench_eval(quick: bool = False, repeats: int = 5) -> dict:
         "frontier_episodes_per_min": _episodes_per_min(make_policy("frontier", world_config=config), config,
                                                        episodes, uavs, repeats),
         "random_episodes_per_min": _episodes_per_min(make_policy("random"), config, episodes, uavs, repeats),
-        "eval_agent_steps_per_s": _agent_steps_per_s(num_envs, uavs, iters, repeats, "bf16"),
+        "eval_agent_steps_per_s": _agent_steps_per_s(num_envs, uavs, iters, repeats, "auto"),
+        "eval_precision_chosen": resolve_precision("auto"),
+        "eval_agent_steps_per_s_bf16": _agent_steps_per_s(num_envs, uavs, iters, repeats, "bf16"),
         "eval_agent_steps_per_s_fp32": _agent_steps_per_s(num_envs, uavs, iters, repeats, "fp32"),
         "eval_config": {"baseline_episodes": episodes, "uavs": uavs, "world": "paper", "repeats": repeats,
                         "agent_batch": f"{num_envs} envs x {uavs} UAVs",
@@ -156,10 +164,33 @@ def bench_eval(quick: bool = False, repeats: int = 5) -> dict:
     }
 
 
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def machine() -> dict:
+    """What the figures were measured on: CPU model, cores, the kernel probe's verdict (flags included)."""
+    out = {"python": platform.python_version(), "processor": platform.processor() or platform.machine(),
+           "cpu": _cpu_model(), "cores": os.cpu_count()}
+    try:
+        from agents.fast.kernels import kernels
+        out["kernels"] = kernels().to_dict()
+    except ImportError as err:  # torch not installed: the env section still runs
+        out["kernels"] = f"unavailable: {err}"
+    return out
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmark bench", description=__doc__)
     parser.add_argument("--json", action="store_true", help="print one JSON object (default: also one)")
-    parser.add_argument("--only", nargs="*", default=None, help="sections to run: env " + " ".join(SECTIONS))
+    parser.add_argument("--only", nargs="*", default=None,
+                        help="sections to run (default all): " + " ".join(["env", "eval", "record", *SECTIONS]))
     parser.add_argument("--repeats", type=int, default=5, help="timed repeats per figure (median reported)")
     parser.add_argument("--quick", action="store_true", help="short runs (smoke test of the benchmark itself)")
     args = parser.parse_args(argv)
@@ -171,7 +202,7 @@ def main(argv=None) -> int:
     unknown = [w for w in wanted if w not in sections]
     if unknown:
         parser.error(f"--only: unknown section(s) {unknown}; allowed values: {', '.join(sections)}")
-    out = {"machine": {"python": platform.python_version(), "processor": platform.processor() or platform.machine()}}
+    out = {"machine": machine()}
     for name in wanted:
         try:
             out.update(sections[name](args))

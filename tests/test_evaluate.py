@@ -249,9 +249,26 @@ def test_cli_through_the_benchmark_entry_point(capsys, tmp_path):
 
 def test_bench_section_quick():
     from benchmark.bench import bench_eval
+    from agents.fast.kernels import kernels, resolve_precision
+    from benchmark.bench import machine
+
     out = bench_eval(quick=True)
     assert out["frontier_episodes_per_min"] > 0 and out["random_episodes_per_min"] > 0
-    assert out["eval_agent_steps_per_s"] > 0
+    assert min(out[f"eval_agent_steps_per_s{k}"] for k in ("", "_bf16", "_fp32")) > 0  # the chosen path, and both
+    assert out["eval_precision_chosen"] == resolve_precision("auto")
+    m = machine()  # every bench output says what it ran on
+    assert m["kernels"] == kernels().to_dict() and m["cpu"] and m["cores"] >= 1
+
+
+def test_bench_help_lists_every_section(capsys):
+    from benchmark.bench import main as bench_main
+
+    with pytest.raises(SystemExit):
+        bench_main(["--help"])
+    assert "env eval record train" in " ".join(capsys.readouterr().out.split())
+    with pytest.raises(SystemExit):
+        bench_main(["--only", "nope"])
+    assert "allowed values: env, eval, record, train" in capsys.readouterr().err
 
 
 def test_cli_record_with_the_real_recorder(capsys, tmp_path):
