@@ -89,6 +89,10 @@ def main_diagnose(argv=None) -> int:
     if argv[:1] == ["failures"]:
         from benchmark.failures import main_failures
         return main_failures(argv[1:])
+    if argv[:1] == ["collate"] and len(argv) == 2:
+        from benchmark.failures import collate
+        print(f"wrote {collate(argv[1])}")
+        return 0
     args = _parser().parse_args(argv)
     if args.episodes < 1 or not 1 <= args.uavs <= 6:
         print(f"error: --episodes must be >= 1 and --uavs in 1..6 (got {args.episodes}, {args.uavs})", file=sys.stderr)

@@ -81,3 +81,16 @@ def test_cli_writes_its_files_and_refuses_to_overwrite(tmp_path, capsys):
         raise AssertionError("an existing --out was overwritten")
     except SystemExit as exit_:
         assert exit_.code == 2 and "--force" in capsys.readouterr().err
+
+
+def test_collate_makes_one_row_per_candidate_and_selection(tmp_path):
+    from benchmark.failures import collate, main_failures
+
+    for name in ("a", "b"):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "change.txt").write_text(f"change {name}\n")
+        assert main_failures(["--policy", "random", "--uavs", "2", "3", "--episodes", "2", "--world", "tight",
+                              "--out", str(tmp_path / name / "failures")]) == 0
+    text = collate(tmp_path).read_text()
+    rows = [line for line in text.splitlines() if line.startswith("| a ") or line.startswith("| b ")]
+    assert len(rows) == 2 and "change a" in rows[0] and "2 UAVs | 3 UAVs" in text
