@@ -7,7 +7,8 @@
 #   make fig3-5                        the three figures; make reproduce: all four
 #       EPISODES=100 (default; EPISODES=5000 is the paper's protocol)  SEED=0  RECORD=1 (MCAP recordings)
 #       REUSE=1 (stage 2 only, from the saved per-episode tables: keep every entry whose evaluation is on disk)
-#       THREADS=1 (torch threads of the RTN during evaluation; 1 is fastest on the shared 2-core machine)
+#       THREADS=1 (torch threads of the RTN per worker)  JOBS=2 (worker processes: entries x UAV counts in
+#       parallel; JOBS=1 evaluates one after another, with the progress bar)
 #   make train-table2 | train-fig4 | train-fig5
 #                                      train every agent of the experiment that has no checkpoint yet
 #                                      (PRESET=cpu) into runs/<experiment>/<entry>, then export the inference
@@ -22,6 +23,7 @@ RECORD ?=
 PRESET ?= cpu
 N_CI ?= 10
 THREADS ?= 1
+JOBS ?= 2
 RESULTS ?= results
 RUNS ?= runs
 PF = $(PYTHON) -m paper_figures
@@ -75,8 +77,8 @@ train-fig5: $(STAMP) $(PF_RTN) $(foreach d,$(PF_FIG5_AGENTS),$(RESULTS)/checkpoi
 PF_RECORD_FLAG = $(if $(filter 1 yes true,$(RECORD)),--record)
 
 PF_REUSE_FLAG = $(if $(filter 1 yes true,$(REUSE)),--reuse)
-PF_EVALUATE = $(PF) evaluate --episodes $(EPISODES) --seed $(SEED) --threads $(THREADS) --results $(RESULTS) \
-	--progress $(PF_RECORD_FLAG) $(PF_REUSE_FLAG)
+PF_EVALUATE = $(PF) evaluate --episodes $(EPISODES) --seed $(SEED) --threads $(THREADS) --jobs $(JOBS) \
+	--results $(RESULTS) --progress $(PF_RECORD_FLAG) $(PF_REUSE_FLAG)
 
 table2 fig3 fig4 fig5: $(STAMP)
 	$(PF_EVALUATE) $@

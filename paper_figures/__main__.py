@@ -48,6 +48,9 @@ def _parser() -> argparse.ArgumentParser:
                     help="keep an entry's saved table when an identical evaluation (same checkpoint, seeds, episodes) "
                          "is on disk, instead of evaluating it again (the default)")
     ev.add_argument("--progress", action="store_true", help="progress bars")
+    ev.add_argument("--jobs", type=int, default=1,
+                    help="worker processes: the (entry, UAV count) evaluations run in parallel (default 1; "
+                         "not with --record)")
     _common(ev)
 
     rp = sub.add_parser("report", help="stage 2: summary.csv, markdown table and figures")
@@ -138,7 +141,7 @@ def main(argv=None) -> int:
                 rep = run_stage1(exp, args.results, episodes=args.episodes, seed=args.seed, uavs=args.uavs,
                                  record=args.record, policies=args.policies, entries=args.entries, device=args.device,
                                  batch_size=args.batch_size, reuse=args.reuse, progress=args.progress,
-                                 threads=args.threads)
+                                 threads=args.threads, jobs=args.jobs)
                 secs = rep["seconds"]
                 print(f"{exp.name}: evaluated {len(rep['evaluated'])}, reused {len(rep['reused'])}, "
                       f"missing {len(rep['missing'])} ({', '.join(rep['missing']) or '-'}), failed "

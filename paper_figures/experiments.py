@@ -537,16 +537,93 @@ def check_run_args(*, episodes: int | None = None, seed: int | None = None, uavs
         raise RegistryError(str(err)) from None
 
 
-#: Evaluations made by this process: their key (as JSON) -> the CSV written.
-_MADE: dict[str, Path] = {}
+#: Evaluations made by this process, per results folder: their key -> the CSV written.
+_MADE: dict[tuple[str, str], Path] = {}  # (results folder, evaluation key as JSON) -> CSV
+
+
+def _made_key(results, key: dict) -> tuple[str, str]:
+    return str(Path(results).resolve()), dumps(key)
+
+
+_FAILURES = (ValueError, RuntimeError, OSError, ImportError)  # an entry that cannot be evaluated (wrong checkpoint, ...)
+
+
+def _to_evaluate(experiment: Experiment, chosen, results, *, reuse: bool, seed: int, episodes: int, uavs) -> list:
+    """The entries of `chosen` that `run_stage1` will evaluate (not missing, not kept, not a copy), one per
+    distinct evaluation key."""
+    todo, keys = [], set()
+    for entry in chosen:
+        ckpt = entry.checkpoint_path(results) if entry.needs_checkpoint else None
+        if entry.needs_checkpoint and not (ckpt and ckpt.is_file()):
+            continue
+        key = evaluation_key(entry, results, world=experiment.world, seed=seed, episodes=episodes, uavs=uavs)
+        meta_file = meta_path(results, experiment.name, entry.name)
+        csv_path = episodes_csv(results, experiment.name, entry.name)
+        if reuse and ((csv_path.is_file() and _same_key(meta_file, key)) or _find_reusable(results, key, meta_file)):
+            continue
+        made = _MADE.get(_made_key(results, key))
+        if (made and made.is_file()) or dumps(key) in keys:
+            continue
+        keys.add(dumps(key))
+        todo.append(entry)
+    return todo
+
+
+def _shard(entry: Entry, results: str, world: str, seed: int, episodes: int, counts: tuple, device: str,
+           batch_size: int, threads):
+    """Some UAV counts of one entry, in a worker process: (per-episode rows, policy facts)."""
+    df = evaluate_entry(entry, results, world=world, seed=seed, episodes=episodes, uavs=counts, device=device,
+                        batch_size=batch_size, progress=False, threads=threads)
+    return df, df.attrs.get("policy_info", {})
+
+
+def _evaluate_in_workers(experiment: Experiment, todo, results, *, seed: int, episodes: int, uavs, device: str,
+                         batch_size: int, threads, jobs: int) -> dict:
+    """{entry name: its per-episode table (UAV counts in order), or the exception it raised}."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    import pandas as pd
+
+    parts, out = {e.name: {} for e in todo}, {}
+    # A learned policy's episodes do not depend on what ran before (greedy, or draws keyed by episode and
+    # step): one task per UAV count. A baseline's may (random draws from one Generator): one task, all
+    # counts in order. The learned entries and the larger teams first: the longest tasks start early.
+    tasks = [(e, (n,)) for e in todo if e.needs_checkpoint for n in sorted(uavs, reverse=True)]
+    tasks += [(e, tuple(uavs)) for e in todo if not e.needs_checkpoint]
+    if not tasks:
+        return out
+    log(f"[{experiment.name}] evaluating {len(todo)} entries in {len(tasks)} tasks on {jobs} worker processes")
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
+        futures = {pool.submit(_shard, e, str(results), experiment.world, seed, episodes, counts, device, batch_size,
+                               threads): (e, counts) for e, counts in tasks}
+        for done, future in enumerate(as_completed(futures), 1):
+            e, counts = futures[future]
+            try:
+                parts[e.name][counts] = future.result()
+            except _FAILURES as err:
+                out[e.name] = err
+            log(f"[{experiment.name}] {done}/{len(tasks)} done: {e.name}, UAVs {list(counts)} "
+                f"({time.perf_counter() - t0:.0f} s)")
+    for e in todo:
+        if e.name in out:
+            continue
+        pieces = sorted(parts[e.name].items())  # by UAV counts, as a sequential evaluation writes them
+        df = pd.concat([df for _, (df, _) in pieces], ignore_index=True)
+        df.attrs["policy_info"] = pieces[0][1][1]
+        out[e.name] = df
+    return out
 
 
 def run_stage1(experiment: Experiment, results=DEFAULT_RESULTS, *, episodes: int | None = None,
                seed: int | None = None, uavs=None, record: bool = False, policies=None, entries=None,
                device: str = "auto", batch_size: int = 256, reuse: bool = False, progress: bool = False,
-               threads: int | None = DEFAULT_THREADS) -> dict:
+               threads: int | None = DEFAULT_THREADS, jobs: int = 1) -> dict:
     """Evaluate the selected entries of `experiment`; returns {"evaluated": [...], "reused": [...],
-    "missing": [...], "failed": [...], "seconds": {entry: wall s}}."""
+    "missing": [...], "failed": [...], "seconds": {entry: wall s}}. jobs > 1: the (entry, UAV count)
+    evaluations run in that many worker processes first (the same tables: every UAV count's episodes
+    are independent of the others'), then are written in order."""
     results = Path(results)
     episodes = int(experiment.episodes if episodes is None else episodes)
     seed = int(experiment.seed if seed is None else seed)
@@ -563,6 +640,13 @@ def run_stage1(experiment: Experiment, results=DEFAULT_RESULTS, *, episodes: int
     out_dir = episodes_dir(results, experiment.name)
     out_dir.mkdir(parents=True, exist_ok=True)
     t_all = time.perf_counter()
+    if int(jobs) < 1:
+        raise RegistryError(f"--jobs={jobs} must be >= 1")
+    ready = {}
+    if int(jobs) > 1 and not record:
+        todo = _to_evaluate(experiment, chosen, results, reuse=reuse, seed=seed, episodes=episodes, uavs=uavs)
+        ready = _evaluate_in_workers(experiment, todo, results, seed=seed, episodes=episodes, uavs=uavs, device=device,
+                                     batch_size=batch_size, threads=threads, jobs=int(jobs))
     for entry in chosen:
         csv_path = episodes_csv(results, experiment.name, entry.name)
         meta_file = meta_path(results, experiment.name, entry.name)
@@ -583,7 +667,7 @@ def run_stage1(experiment: Experiment, results=DEFAULT_RESULTS, *, episodes: int
             log(f"[{experiment.name}] up to date: {entry.name} ({csv_path}; without --reuse it is re-evaluated)")
             continue
         if not record:
-            made = _MADE.get(dumps(key))
+            made = _MADE.get(_made_key(results, key))
             source = _find_reusable(results, key, meta_file) if reuse else made if made and made.is_file() else None
         if source is not None:
             atomic_copy(source, csv_path)
@@ -593,17 +677,21 @@ def run_stage1(experiment: Experiment, results=DEFAULT_RESULTS, *, episodes: int
             log(f"[{experiment.name}] evaluate {entry.name} ({entry.policy}, penalty {entry.penalty}, difficulty "
                 f"[{entry.difficulty_text}], {episodes} episodes x UAVs {list(uavs)}, seed {seed})")
             try:
-                df = evaluate_entry(entry, results, world=experiment.world, seed=seed, episodes=episodes, uavs=uavs,
-                                    record=record, device=device, batch_size=batch_size, progress=progress,
-                                    threads=threads)
-            except (ValueError, RuntimeError, OSError, ImportError) as err:
+                df = ready.pop(entry.name, None)
+                if isinstance(df, Exception):
+                    raise df
+                if df is None:
+                    df = evaluate_entry(entry, results, world=experiment.world, seed=seed, episodes=episodes,
+                                        uavs=uavs, record=record, device=device, batch_size=batch_size,
+                                        progress=progress, threads=threads)
+            except _FAILURES as err:
                 log(f"[{experiment.name}] FAILED {entry.name}: {err}")
                 missing[entry.name] = {"entry": entry.name, "reason": "wrong checkpoint", "error": str(err),
                                        "checkpoint": entry.checkpoint, "train": entry.train_hint()}
                 report["failed"].append(entry.name)
                 continue
             atomic_write_text(csv_path, df.to_csv(index=False))
-            _MADE[dumps(key)] = csv_path
+            _MADE[_made_key(results, key)] = csv_path
             how = "evaluated"
             report["evaluated"].append(entry.name)
         wall = time.perf_counter() - t0

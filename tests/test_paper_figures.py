@@ -359,8 +359,8 @@ def test_makefile_trains_every_registry_agent(tmp_path):
                 assert f"{cmd};" in dry or f"{cmd} ;" in dry, (target, e.name)  # the whole command, no more
     dry = subprocess.run(["make", "-n", "-f", str(top), "-C", str(tmp_path), "table2", "EPISODES=7", "RECORD=1"],
                          capture_output=True, text=True, check=True).stdout
-    assert ("paper_figures evaluate --episodes 7 --seed 0 --threads 1 --results results --progress --record table2"
-            in " ".join(dry.split())), dry
+    want = "paper_figures evaluate --episodes 7 --seed 0 --threads 1 --jobs 2 --results results --progress --record table2"
+    assert want in " ".join(dry.split()), dry
     assert "--reuse" not in dry and "--reuse" in subprocess.run(
         ["make", "-n", "-f", str(top), "-C", str(tmp_path), "table2", "REUSE=1"], capture_output=True, text=True,
         check=True).stdout
@@ -443,3 +443,15 @@ def test_thresholds_guard_greedy_entries_unless_asked(tmp_path):
     assert main(["thresholds", "derive", "--results", str(results), "--episodes", "5",
                  "--action-selections", "greedy", "softmax:0.1"]) == 0
     assert "global_local+centering@softmax0.1" in set(pd.read_csv(results / "thresholds.csv").entry)
+
+
+def test_stage1_in_worker_processes_writes_the_same_tables(tmp_path):
+    """--jobs 2 (entries x UAV counts in worker processes) gives byte-identical per-episode tables."""
+    tables = {}
+    for jobs in (1, 2):
+        results = tmp_path / f"r{jobs}"
+        assert main(["evaluate", "table2", "--episodes", "3", "--uavs", "2", "3", "--jobs", str(jobs),
+                     "--results", str(results)]) == 0
+        tables[jobs] = {p.name: p.read_bytes() for p in (results / "table2" / "episodes").glob("*.csv")}
+    assert tables[1] == tables[2] and set(tables[1]) == {"frontier.csv", "random.csv"}
+    assert main(["evaluate", "table2", "--jobs", "0", "--results", str(tmp_path / "x")]) == 2
