@@ -326,7 +326,9 @@ class Trainer:
         self._update: fused_update.FusedUpdate | None = None
         self.fused_update_note = "off"
         if cfg.fused_update:
-            if not (not cfg.compile and self.device.type == "cpu" and self.precision == "bf16" and cfg.fused_adam and cfg.amsgrad):
+            applicable = (not cfg.compile and self.device.type == "cpu" and self.precision == "bf16"
+                          and cfg.fused_adam and cfg.amsgrad)
+            if not applicable:
                 self.fused_update_note = "not applicable (needs bf16, eager, CPU, fused_adam, amsgrad)"
             elif not fused_update.verified():
                 self.fused_update_note = f"unavailable: {fused_update.unavailable_reason()}"
