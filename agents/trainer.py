@@ -691,13 +691,14 @@ def _sub_seed(seed: int, stream: int) -> np.random.SeedSequence:
 # ==============================================================================================
 
 
-def refuse_existing_run(run_dir: str | Path) -> None:
-    """FileExistsError if `run_dir` already holds a run (a checkpoint or metrics.csv), or anything else:
-    a new run goes into a new or empty folder."""
+def refuse_existing_run(run_dir: str | Path, keep=()) -> None:
+    """FileExistsError if `run_dir` already holds a run (a checkpoint or metrics.csv), or anything else
+    but the files named in `keep` (a caller's own, e.g. the sweep's log): a new run goes into a new or
+    empty folder."""
     run_dir = Path(run_dir)
     if checkpoint_paths(run_dir) or (run_dir / "metrics.csv").exists():
         raise FileExistsError(f"run folder {run_dir} already holds a run; use --resume {run_dir} or another --out")
-    if run_dir.exists() and (not run_dir.is_dir() or any(run_dir.iterdir())):
+    if run_dir.exists() and (not run_dir.is_dir() or any(p.name not in keep for p in run_dir.iterdir())):
         raise FileExistsError(f"--out {run_dir} is not an empty folder and holds no run; give a new or empty folder")
 
 
@@ -719,8 +720,8 @@ class RunFolder:
     def __init__(self, path: str | Path):
         self.path = Path(path)
 
-    def create(self, cfg: TrainConfig, trainer: Trainer, argv=None) -> None:
-        refuse_existing_run(self.path)
+    def create(self, cfg: TrainConfig, trainer: Trainer, argv=None, keep=()) -> None:
+        refuse_existing_run(self.path, keep)
         self.path.mkdir(parents=True, exist_ok=True)
         (self.path / "checkpoints").mkdir(exist_ok=True)
         self.write_config(cfg, trainer)
@@ -761,22 +762,25 @@ def _command_line(argv=None) -> str:
     return line
 
 
-def train(cfg: TrainConfig, run_dir: str | Path | None = None, progress: bool | None = None, argv=None) -> Path:
-    """Train from scratch into `run_dir` (default runs/<timestamp>_<variant>_<penalty>); returns the folder."""
+def train(cfg: TrainConfig, run_dir: str | Path | None = None, progress: bool | None = None, argv=None,
+          keep=()) -> Path:
+    """Train from scratch into `run_dir` (default runs/<timestamp>_<variant>_<penalty>); returns the folder.
+    keep: names of files the caller already put in run_dir (they neither block nor get removed)."""
     run_dir = Path(run_dir) if run_dir is not None else default_run_dir(cfg)
     folder = RunFolder(run_dir)
-    refuse_existing_run(run_dir)
-    with _removed_unless_checkpointed(run_dir):
+    refuse_existing_run(run_dir, keep)
+    with _removed_unless_checkpointed(run_dir, keep):
         trainer = Trainer(cfg, run_dir, progress)
-        folder.create(cfg, trainer, argv)
+        folder.create(cfg, trainer, argv, keep)
         trainer.run()
     return run_dir
 
 
 @contextlib.contextmanager
-def _removed_unless_checkpointed(run_dir: Path):
+def _removed_unless_checkpointed(run_dir: Path, keep=()):
     """A run that fails (or is interrupted) before its first checkpoint leaves no folder that
-    `--resume` could not start from: the new or empty `run_dir` is removed again."""
+    `--resume` could not start from: the new `run_dir` is removed again, an existing one emptied
+    (but for the files named in `keep`)."""
     existed = run_dir.exists()
     try:
         yield
@@ -786,7 +790,8 @@ def _removed_unless_checkpointed(run_dir: Path):
                 shutil.rmtree(run_dir)
             else:
                 for p in run_dir.iterdir():
-                    shutil.rmtree(p) if p.is_dir() else p.unlink()
+                    if p.name not in keep:
+                        shutil.rmtree(p) if p.is_dir() else p.unlink()
         raise
 
 

@@ -36,6 +36,7 @@ import json
 import math
 import os
 import shlex
+import shutil
 import socket
 import sys
 import time
@@ -421,10 +422,12 @@ def _train_cell(cell: dict, run_dir: Path) -> tuple[str, int]:
         trainer.resume(run_dir, progress=False, device=cfg.device, threads=cfg.threads)
         action = f"resumed from gradient step {step}"
     else:
-        # A run killed before its first checkpoint holds nothing to resume: start it again.
-        for name in ("metrics.csv", "eval.csv", "config.json", "command.txt", "git.json"):
-            (run_dir / name).unlink(missing_ok=True)
-        trainer.train(cfg, run_dir, progress=False)
+        # A run killed before its first checkpoint holds nothing to resume: start it again (the
+        # cell's own log stays).
+        for p in run_dir.iterdir():
+            if p.name != "sweep.log":
+                shutil.rmtree(p) if p.is_dir() else p.unlink()
+        trainer.train(cfg, run_dir, progress=False, keep=("sweep.log",))
         action = "trained"
     paths = checkpoint_paths(run_dir)
     return action, (paths[-1][0] if paths else 0)

@@ -548,6 +548,10 @@ def test_train_refuses_a_non_empty_folder_and_leaves_nothing_half_made(tmp_path,
         with pytest.raises(RuntimeError, match="a kernel failed"):
             train(cfg, out, progress=False)
         assert (not out.exists()) if made else (out.is_dir() and not any(out.iterdir()))
+    # a caller's own file (the sweep's log) neither blocks the run nor is removed with it
+    with pytest.raises(RuntimeError, match="a kernel failed"):
+        train(cfg, busy, progress=False, keep=("notes.txt",))
+    assert [p.name for p in busy.iterdir()] == ["notes.txt"]
 
 
 def test_in_training_evaluation_runs_each_action_selection_on_the_validation_stream(tmp_path):
