@@ -19,7 +19,7 @@ them into one row per crashed UAV:
   - ``other``.
 
 `python -m benchmark diagnose failures` prints the table per action selection and UAV count and
-draws one figure (docs: README "Why greedy RTN-Explorer fails").
+draws one figure (what it found for the committed agent: docs/deviations.md §2).
 """
 from __future__ import annotations
 
@@ -50,7 +50,7 @@ class Trajectories:
     energy: dict = field(default_factory=dict)      # (env, uav) -> [energy, ...]
     distance: dict = field(default_factory=dict)    # (env, uav) -> [cells to the landing zone, ...]
     replaced: dict = field(default_factory=dict)    # (env, uav) -> [0/1 per step, ...]
-    final: list = field(default_factory=list)       # (env, episode id, uavs, crashed [U], position [U, 2], distance map)
+    final: list = field(default_factory=list)       # (episode id, team size, crashed [U], position [U, 2], distance [M, M])
 
     def begin(self, state, envs):
         pass

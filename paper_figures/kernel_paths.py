@@ -30,7 +30,7 @@ def _read(path: Path) -> pd.DataFrame:
 
 def compare(results, experiment: str, path: str) -> tuple[list[dict], list[dict]]:
     """(per-entry rows: entry, episodes, differing; per-cell rows: entry, uavs, metric, current, other,
-    move in points) for every entry of `experiment` that both evaluations hold."""
+    move in points) for every entry of `experiment` that both evaluations hold with the same checkpoint."""
     results = Path(results)
     exp = load_registry(None, results)[experiment]
     entries, cells = [], []
@@ -40,6 +40,8 @@ def compare(results, experiment: str, path: str) -> tuple[list[dict], list[dict]
         if not (cur_path.is_file() and other_path.is_file()):
             continue
         cur, other = _read(cur_path), _read(other_path)
+        if set(cur["checkpoint_sha256"]) != set(other["checkpoint_sha256"]):
+            continue  # another checkpoint: not the same agent on another kernel path
         if "action_selection" in cur.columns:  # kept evaluations are greedy (the project's evaluation then)
             cur = cur[cur["action_selection"].isin(["greedy", ""])]
         both = cur.merge(other, on=_KEY, suffixes=("", "_other"))

@@ -455,3 +455,30 @@ def test_stage1_in_worker_processes_writes_the_same_tables(tmp_path):
         tables[jobs] = {p.name: p.read_bytes() for p in (results / "table2" / "episodes").glob("*.csv")}
     assert tables[1] == tables[2] and set(tables[1]) == {"frontier.csv", "random.csv"}
     assert main(["evaluate", "table2", "--jobs", "0", "--results", str(tmp_path / "x")]) == 2
+
+
+def test_kernel_paths_counts_differing_episodes_and_cell_moves(tmp_path):
+    """One of 20 episodes at 2 UAVs differs (one more UAV home): 1 differing episode, a return move of
+    +2.5 points at 2 UAVs and none elsewhere; a kept table of another checkpoint is not compared."""
+    from paper_figures.kernel_paths import compare, render
+
+    results = tmp_path / "results"
+    frames = table2_inputs(results)
+    other = frames["global_local+centering"].copy()
+    row = other.index[(other.uavs == 2) & (other.episode == 0)][0]
+    cur = frames["global_local+centering"]
+    if cur.loc[row, "returned"] == 0:  # make sure the current table has one more UAV home there
+        cur.loc[row, ["returned", "crashed"]] = 1, 1
+        write_episodes(results, "table2", "global_local+centering", cur)
+    other.loc[row, ["returned", "crashed"]] = cur.loc[row, "returned"] - 1, cur.loc[row, "crashed"] + 1
+    kept = results / "kernel_paths" / "p" / "table2"
+    kept.mkdir(parents=True)
+    other.to_csv(kept / "global_local+centering.csv", index=False)
+    frames["frontier"].assign(checkpoint_sha256="another").to_csv(kept / "frontier.csv", index=False)
+    entries, cells = compare(results, "table2", "p")
+    assert entries == [{"entry": "global_local+centering", "label": entries[0]["label"], "episodes": 100,
+                        "differing": 1}]
+    moves = {(c["uavs"], c["metric"]): c["move"] for c in cells}
+    assert moves[(2, "return_rate")] == pytest.approx(100 / 40)
+    assert all(v == 0 for k, v in moves.items() if k != (2, "return_rate"))
+    assert "| global_local+centering | 100 | 1 | 1.0 % |" in render(results, "table2", "p").read_text()
