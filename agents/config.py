@@ -62,6 +62,11 @@ class TrainConfig:
     # --- DDQN (docs/spec.md §10) -----------------------------------------------------------------
     gamma: float = 0.95
     """Discount factor of Eq. 26 [paper]."""
+    n_step: int = 1
+    """Transitions of one UAV summed into the target before it bootstraps: 1 is Eq. 26 [paper]; n > 1
+    the n-step return r_t + ... + gamma^(n-1) r_{t+n-1} + gamma^n Q(s_{t+n}), cut short at the UAV's
+    landing or crash, so a crash penalty reaches the decisions n steps before it in one update
+    [choice; `agents.replay` module docstring]."""
     tau: float = 0.005
     """Soft target update after every gradient step: target <- (1-tau) target + tau online [paper]."""
     lr: float = 3e-5
@@ -193,6 +198,8 @@ class TrainConfig:
         for name in positive:
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name}={getattr(self, name)!r} must be >= 1")
+        if self.n_step < 1:
+            raise ValueError(f"n_step={self.n_step} must be >= 1 (1: the paper's one-step target, Eq. 26)")
         if self.total_gradient_steps < 0:
             raise ValueError(f"total_gradient_steps={self.total_gradient_steps} must be >= 0")
         if not 0.0 < self.prefill_fraction <= 1.0:

@@ -22,6 +22,13 @@ transition exists. This halves memory: RTN-Explorer needs 5,110 + 14 = 5,124 byt
 Sampling is uniform over the complete (non-pending) transitions, with the buffer's own
 `numpy.random.Generator` (its state is part of `state_dict`, so a resumed run samples the same
 minibatches).
+
+n-step returns (`n_step` > 1). `gather` follows the links from a sampled transition through at most
+n - 1 later transitions of the same UAV, stopping early at its last transition (done) or at one whose
+own link is still pending: reward = sum_k gamma^k r_{t+k} over the k + 1 transitions walked, done =
+the last one's, and s' = the last one's next state, to be bootstrapped with `discount` = gamma^(k+1).
+Later slots are newer, so every slot on the walk exists while the sampled one does. Without
+importance correction, as in Rainbow's n-step target [choice].
 """
 from __future__ import annotations
 
@@ -58,6 +65,9 @@ class Batch(NamedTuple):
     next_index: torch.Tensor
     next_land_ok: torch.Tensor | None = None
     """bool [B]: "land" is available at s' (Eq. 5); None unless the buffer stores it (action_mask)."""
+    discount: torch.Tensor | None = None
+    """float32 [B]: gamma^(transitions walked), the bootstrap's discount with n-step returns; None with
+    one-step returns (the target uses gamma)."""
 
 
 def bytes_per_transition(variant: str, map_size: int = 32, channels: int = 6,
@@ -78,12 +88,17 @@ class ReplayBuffer:
         map_size, channels, g, l: as `agents.processing.branch_shapes`. energy_scale: the divisor of
         the stored energy units (the world's, `agents.policy.world_energy_scale`). seed: the sampler's seed.
         device: where sampled batches are put (storage stays in CPU memory).
+        n_step, gamma: `gather` returns n-step returns discounted by gamma (module docstring); 1: one-step.
     """
 
     def __init__(self, capacity: int, variant: str, num_envs: int, num_uavs: int, map_size: int = 32,
                  channels: int = 6, g: int = DEFAULT_GLOBAL_CELL, l: int = DEFAULT_LOCAL_SIZE, seed: int = 0,
-                 device: str | torch.device = "cpu", energy_scale: int = ENERGY_SCALE, store_land_ok: bool = False):
+                 device: str | torch.device = "cpu", energy_scale: int = ENERGY_SCALE, store_land_ok: bool = False,
+                 n_step: int = 1, gamma: float = 1.0):
         self.variant = validate_variant(variant)
+        if int(n_step) < 1:
+            raise ValueError(f"n_step={n_step} must be >= 1 (1: one-step returns)")
+        self.n_step, self.gamma = int(n_step), float(gamma)
         self.capacity = int(capacity)
         self.num_envs, self.num_uavs = int(num_envs), int(num_uavs)
         if self.capacity < 2 * self.num_envs * self.num_uavs:
@@ -190,12 +205,38 @@ class ReplayBuffer:
                 raise RuntimeError("replay buffer holds no complete transition")
         return idx
 
+    def n_step_walk(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """For complete slots idx [B]: (last slot walked int64 [B], discounted reward sum float32 [B],
+        done bool [B], bootstrap discount float32 [B]) of the n-step walk (module docstring)."""
+        nxt, done, reward = self.next.numpy(), self.done.numpy(), self.reward.numpy()
+        last = np.asarray(idx, dtype=np.int64).copy()
+        ret = reward[last].astype(np.float32)
+        term = done[last].copy()
+        disc = np.full(len(last), self.gamma, dtype=np.float32)
+        for _ in range(self.n_step - 1):
+            j = nxt[last].astype(np.int64)
+            go = ~term & (nxt[j] >= 0)   # the UAV's next transition exists and is itself complete
+            if not go.any():
+                break
+            ret[go] += disc[go] * reward[j[go]]
+            term[go] = done[j[go]]
+            last[go] = j[go]
+            disc[go] *= np.float32(self.gamma)
+        return last, ret, term, disc
+
     def gather(self, idx: np.ndarray, dtype: torch.dtype | None = None, channels_last: bool = False) -> Batch:
         """The transitions at slots `idx` on `self.device`: views and next_views packed, or with
         `dtype` the float branch tensors of `views_to_float` in that dtype (and memory format),
-        read straight from the storage (`agents.fast.unpack`: one C pass for bf16 channels-last on the CPU)."""
+        read straight from the storage (`agents.fast.unpack`: one C pass for bf16 channels-last on the CPU).
+        With n_step > 1, reward, done, next_* and discount are those of the n-step return."""
         it = torch.from_numpy(np.asarray(idx, dtype=np.int64))
-        nt = self.next[it].long()
+        if self.n_step > 1:
+            last, ret, term, disc = self.n_step_walk(idx)
+            nt = self.next[torch.from_numpy(last)].long()
+            n_reward, n_done = torch.from_numpy(ret), torch.from_numpy(term)
+        else:
+            nt = self.next[it].long()
+            n_reward, n_done = self.reward.index_select(0, it), self.done.index_select(0, it)
         both = torch.cat([it, nt])
         b = len(it)
         dev = self.device
@@ -216,13 +257,14 @@ class ReplayBuffer:
             views=tuple(views),
             energy=sc[:b],
             action=self.action.index_select(0, it).long().to(dev, non_blocking=True),
-            reward=self.reward.index_select(0, it).to(dev, non_blocking=True),
-            done=self.done.index_select(0, it).to(dev, non_blocking=True),
+            reward=n_reward.to(dev, non_blocking=True),
+            done=n_done.to(dev, non_blocking=True),
             next_views=tuple(next_views),
             next_energy=sc[b:],
             index=it,
             next_index=nt,
             next_land_ok=None if self.land_ok is None else self.land_ok.index_select(0, nt).to(dev, non_blocking=True),
+            discount=torch.from_numpy(disc).to(dev, non_blocking=True) if self.n_step > 1 else None,
         )
 
     def sample(self, batch_size: int, dtype: torch.dtype | None = None, channels_last: bool = False) -> Batch:

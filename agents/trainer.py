@@ -80,10 +80,11 @@ __all__ = ["ddqn_target", "td_loss", "softmax_policy", "soft_update_", "Trainer"
 
 
 def ddqn_target(reward: torch.Tensor, done: torch.Tensor, q_next_online: torch.Tensor,
-                q_next_target: torch.Tensor, gamma: float) -> torch.Tensor:
+                q_next_target: torch.Tensor, gamma: float | torch.Tensor) -> torch.Tensor:
     """Eq. 26: y = r + gamma * Q_target(s', argmax_a' Q_online(s', a')), and y = r when done.
 
-    reward [B], done [B] bool (the UAV landed or crashed: its last step, no bootstrap),
+    reward [B], done [B] bool (the UAV landed or crashed: its last step, no bootstrap), gamma a float
+    or [B] (n-step returns: gamma^k of each sample's walk, `agents.replay`),
     q_next_online / q_next_target [B, A] Q-values of s' from the online / target network.
     """
     best = q_next_online.argmax(dim=1, keepdim=True)
@@ -298,7 +299,8 @@ class Trainer:
         # --- replay buffer and the two numpy Generators (behaviour policy, sampler)
         self.buffer = ReplayBuffer(cfg.buffer_size, cfg.variant, cfg.num_envs, self.num_uavs, map_size=self.world.size,
                                    g=cfg.global_cell, l=cfg.local_size, seed=_sub_seed(cfg.seed, 2), device=self.device,
-                                   energy_scale=self.energy_scale, store_land_ok=cfg.action_mask)
+                                   energy_scale=self.energy_scale, store_land_ok=cfg.action_mask,
+                                   n_step=cfg.n_step, gamma=cfg.gamma)
         self.policy_rng = np.random.default_rng(_sub_seed(cfg.seed, 1))
         self.prefill_target = int(cfg.prefill_fraction * cfg.buffer_size)
 
@@ -431,8 +433,9 @@ class Trainer:
     # ------------------------------------------------------------------------------------------
     # one gradient step (compiled when cfg.compile; sample_batch has already converted the views)
     # ------------------------------------------------------------------------------------------
-    def _gradient_step(self, s, energy, action, reward, done, s2, next_energy, next_land_ok=None):
-        """s, s2: float branch tensors of s and s' (`sample_batch`)."""
+    def _gradient_step(self, s, energy, action, reward, done, s2, next_energy, next_land_ok=None, discount=None):
+        """s, s2: float branch tensors of s and s' (`sample_batch`); discount [B]: the n-step bootstrap's
+        gamma^k (None: gamma)."""
         cfg = self.cfg
         bf16, dtype = self.precision == "bf16", self.step_dtype
         if self._update is not None:  # bf16 copies the last fused update wrote; gradients land on them
@@ -452,7 +455,8 @@ class Trainer:
                 q_next_online = q_with_params(self.online, online_now, s2, next_energy)
                 q_next_target = q_with_params(self.online, target, s2, next_energy)
             q_next_online = mask_unavailable(q_next_online.float(), next_land_ok)
-            y = ddqn_target(reward, done, q_next_online, q_next_target.float(), cfg.gamma)
+            y = ddqn_target(reward, done, q_next_online, q_next_target.float(),
+                            cfg.gamma if discount is None else discount)
         q = q_with_params(self.online, online, s, energy).float()
         loss, q_taken = td_loss(q, action, y)
         self.optimizer.zero_grad(set_to_none=True)
@@ -472,7 +476,7 @@ class Trainer:
     def gradient_step(self) -> None:
         b = self.sample_batch()
         loss, q = self._step_fn(b.views, b.energy, b.action, b.reward, b.done, b.next_views, b.next_energy,
-                                b.next_land_ok)
+                                b.next_land_ok, b.discount)
         self._acc += torch.stack([loss.double(), q.double(), self._one])  # no host sync per step
         self.grad_steps += 1
 

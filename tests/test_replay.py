@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from agents.policy import pack_active, world_energy_scale
-from agents.processing import VARIANTS, process
+from agents.processing import VARIANTS, PackedView, process
 from agents.replay import ReplayBuffer, bytes_per_transition
 from benchmark.env import VectorEnv, observe, world_preset
 
@@ -148,3 +148,35 @@ def test_packing_refuses_observations_of_another_energy_scale():
     with pytest.raises(ValueError, match="not exactly representable"):
         pack_active(obs, "global_local+centering", energy_scale=450)
     pack_active(obs, "global_local+centering", energy_scale=world_energy_scale(world))
+
+
+def _synthetic(n_step, gamma, rewards_done):
+    """One env, one UAV slot: transitions with the given (reward, done) in order, zero views."""
+    buf = ReplayBuffer(64, "none", 1, 1, map_size=8, n_step=n_step, gamma=gamma)
+    (c, h, w), = buf.shapes
+    view = PackedView(torch.zeros((1, c - 1, h, w), dtype=torch.uint8), torch.zeros((1, 1, h, w), dtype=torch.int16))
+    for r, d in rewards_done:
+        buf.add(np.array([0]), np.array([0]), [view], [0.5], [0], [r], [d])
+    return buf
+
+
+def test_n_step_return_is_hand_computed_and_cut_at_done_and_at_a_pending_link():
+    # slots 0..3: one UAV's episode ending (done) at slot 3, then slots 4, 5 of the next; 5 is pending
+    buf = _synthetic(3, 0.5, [(1.0, False), (2.0, False), (4.0, False), (-8.0, True), (16.0, False), (32.0, False)])
+    b = buf.gather(np.array([0, 1, 2, 3, 4]))
+    # slot 0: 1 + 0.5*2 + 0.25*4, bootstrap from slot 3's state with 0.5^3
+    # slot 1: 2 + 0.5*4 + 0.25*(-8), done (the crash at slot 3)
+    # slot 2: 4 + 0.5*(-8), done; slot 3: -8, done
+    # slot 4: 16 only (slot 5's own link is pending), bootstrap from slot 5 with 0.5
+    assert b.reward.tolist() == [3.0, 2.0, 0.0, -8.0, 16.0]
+    assert b.done.tolist() == [False, True, True, True, False]
+    assert b.discount.tolist() == [0.125, 0.125, 0.25, 0.5, 0.5]
+    assert b.next_index.tolist()[0] == 3 and b.next_index.tolist()[4] == 5
+
+
+def test_one_step_gather_has_no_discount_and_n_step_must_be_positive():
+    buf = _synthetic(1, 0.5, [(1.0, False), (2.0, False), (4.0, True)])
+    b = buf.gather(np.array([0, 1]))
+    assert b.discount is None and b.reward.tolist() == [1.0, 2.0] and b.next_index.tolist() == [1, 2]
+    with pytest.raises(ValueError, match="n_step"):
+        ReplayBuffer(64, "none", 1, 1, map_size=8, n_step=0)

@@ -93,7 +93,8 @@ def _reference_gradient_step(t, b):
     with autocast(t.device, cfg.precision):
         with torch.no_grad():
             q_next_online = mask_unavailable(t.online(s2, b.next_energy).float(), b.next_land_ok)
-            y = ddqn_target(b.reward, b.done, q_next_online, t.target(s2, b.next_energy).float(), cfg.gamma)
+            y = ddqn_target(b.reward, b.done, q_next_online, t.target(s2, b.next_energy).float(),
+                            cfg.gamma if b.discount is None else b.discount)
         q = t.online(s, b.energy).float()
     loss, _ = td_loss(q, b.action, y)
     t.optimizer.zero_grad(set_to_none=True)
@@ -103,9 +104,10 @@ def _reference_gradient_step(t, b):
     return loss.detach()
 
 
-@pytest.mark.parametrize("precision,channels_last,fused_update", [
-    ("bf16", True, True), ("bf16", False, True), ("bf16", True, False), ("bf16", False, False), ("fp32", True, False)])
-def test_gradient_step_is_the_reference_ddqn_step(precision, channels_last, fused_update):
+@pytest.mark.parametrize("precision,channels_last,fused_update,n_step", [
+    ("bf16", True, True, 1), ("bf16", False, True, 1), ("bf16", True, False, 1), ("bf16", False, False, 1),
+    ("fp32", True, False, 1), ("fp32", False, False, 3)])
+def test_gradient_step_is_the_reference_ddqn_step(precision, channels_last, fused_update, n_step):
     """The trainer's step (weights cast once or kept as bf16 copies by the fused update, oneDNN's
     fused forwards of both networks on s', Adam + soft update + casts in one pass) ends with the
     parameters and optimizer state of the plain autocast step on the modules: bit for bit in bf16,
@@ -116,7 +118,7 @@ def test_gradient_step_is_the_reference_ddqn_step(precision, channels_last, fuse
     if fused_update and not fu.verified():
         pytest.skip(f"no fused update here: {fu.unavailable_reason()}")
     cfg = make_config("smoke", world="tight", precision=precision, channels_last=channels_last,
-                      fused_adam=True, fused_update=fused_update, buffer_size=400, batch_size=16)
+                      fused_adam=True, fused_update=fused_update, buffer_size=400, batch_size=16, n_step=n_step)
     fast, ref = Trainer(cfg, None, progress=False), Trainer(cfg, None, progress=False)
     assert (fast._update is not None) == fused_update
     for t in (fast, ref):
@@ -124,8 +126,9 @@ def test_gradient_step_is_the_reference_ddqn_step(precision, channels_last, fuse
             t.collect_step(random_actions=True)
     for _ in range(4):
         b = fast.sample_batch()  # float views, read straight from the buffer (agents.fast.unpack)
+        assert (b.discount is None) == (n_step == 1)
         loss_fast, _ = fast._step_fn(b.views, b.energy, b.action, b.reward, b.done, b.next_views, b.next_energy,
-                                     b.next_land_ok)
+                                     b.next_land_ok, b.discount)
         loss_ref = _reference_gradient_step(ref, ref.buffer.gather(b.index))
         assert math.isclose(float(loss_fast), float(loss_ref), rel_tol=1e-5)
     for net in ("online", "target"):
