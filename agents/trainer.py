@@ -1,8 +1,9 @@
 """DDQN training of the RTN-Explorer agent (paper Section 4.3, Algorithm 1; docs/spec.md §10).
 
-Reads top to bottom like CleanRL's ``dqn.py``: first the math (Eq. 26-28 and the soft update), then
-the pieces of a run (world, environments, networks, optimizer, replay buffer), the collection
-step, the gradient step, and the loop. What "a step" counts is defined in `agents.config`.
+Reads top to bottom like CleanRL's ``dqn.py``: the pieces of a run (world, environments, networks,
+optimizer, replay buffer), the collection step, the gradient step (`Trainer.reference_step`, the
+DDQN math of `agents.ddqn` on the modules; this machine's fast step from `agents.fast.step` takes
+its place where it applies), and the loop. What "a step" counts is defined in `agents.config`.
 
 The loop::
 
@@ -51,17 +52,15 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import torch.nn.functional as F
-from torch import nn
 
 from agents.checkpoint import (REPLAY_FORMAT, TRAIN_FORMAT, CheckpointError, check_same_network, checkpoint_paths,
                                latest_checkpoint, load_checkpoint, network_info, save_checkpoint, export_policy)
-from agents.fast import fused_update
 from agents.config import TrainConfig, config_from_dict
-from agents.fast.fused_q import fused_available, fused_q
+from agents.ddqn import ddqn_target, soft_update_, td_loss
 from agents.fast.kernels import bf16_native, kernels, resolve_precision
-from agents.network import QNetwork, cast_params, count_parameters, q_with_params
-from agents.policy import (LAND, RTNPolicy, acting_copy, batched_q, landing_available, mask_unavailable,
+from agents.fast.step import fast_step
+from agents.network import QNetwork, count_parameters
+from agents.policy import (LAND, RTNPolicy, acting_copy, autocast, batched_q, landing_available, mask_unavailable,
                            pack_active, resolve_device, sample_actions, softmax_policy, sync_acting_copy,
                            world_energy_scale)
 from agents.replay import ReplayBuffer
@@ -79,31 +78,8 @@ __all__ = ["ddqn_target", "td_loss", "softmax_policy", "soft_update_", "Trainer"
 # ==============================================================================================
 
 
-def ddqn_target(reward: torch.Tensor, done: torch.Tensor, q_next_online: torch.Tensor,
-                q_next_target: torch.Tensor, gamma: float | torch.Tensor) -> torch.Tensor:
-    """Eq. 26: y = r + gamma * Q_target(s', argmax_a' Q_online(s', a')), and y = r when done.
-
-    reward [B], done [B] bool (the UAV landed or crashed: its last step, no bootstrap), gamma a float
-    or [B] (n-step returns: gamma^k of each sample's walk, `agents.replay`),
-    q_next_online / q_next_target [B, A] Q-values of s' from the online / target network.
-    """
-    best = q_next_online.argmax(dim=1, keepdim=True)
-    value = q_next_target.gather(1, best).squeeze(1)
-    return reward + gamma * (~done).to(value.dtype) * value
-
-
-def td_loss(q: torch.Tensor, action: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Eq. 27: mean over the batch of (Q(s, a) - y)^2 on the taken action; returns (loss, Q(s, a) [B])."""
-    q_taken = q.gather(1, action.long().unsqueeze(1)).squeeze(1)
-    return F.mse_loss(q_taken, target), q_taken
-
-
-@torch.no_grad()
-def soft_update_(target: nn.Module, online: nn.Module, tau: float) -> None:
-    """theta_target <- (1 - tau) * theta_target + tau * theta_online, in place, every parameter."""
-    tp = [p for p in target.parameters()]
-    op = [p for p in online.parameters()]
-    torch._foreach_lerp_(tp, op, tau)
+# ddqn_target (Eq. 26), td_loss (Eq. 27) and soft_update_ live in agents/ddqn.py, shared with the fast
+# step (agents/fast/step.py); softmax_policy (Eq. 28) in agents/policy.py.
 
 
 # ==============================================================================================
@@ -322,23 +298,13 @@ class Trainer:
         self._checked_steps = 0
 
         self.recorder = None          # benchmark.recording.Recorder when cfg.record_every > 0
-        # oneDNN's fused kernels for the two forwards on s' (CPU; not inside torch.compile, which fuses itself)
-        self._fused = not cfg.compile and fused_available(torch.empty(0, dtype=self.step_dtype, device=self.device))
-        # Adam + soft update + bf16 copies in one pass after the backward (agents/fast/fused_update.py)
-        self._update: fused_update.FusedUpdate | None = None
-        self.fused_update_note = "off"
-        if cfg.fused_update:
-            applicable = (not cfg.compile and self.device.type == "cpu" and self.precision == "bf16"
-                          and cfg.fused_adam and cfg.amsgrad)
-            if not applicable:
-                self.fused_update_note = "not applicable (needs bf16, eager, CPU, fused_adam, amsgrad)"
-            elif not fused_update.verified():
-                self.fused_update_note = f"unavailable: {fused_update.unavailable_reason()}"
-            else:
-                self._update = fused_update.FusedUpdate(self.online, self.target, self.optimizer)
-                self.fused_update_note = "on"
-        self._step_fn = (torch.compile(self._gradient_step, mode=cfg.compile_mode, dynamic=False)
-                         if cfg.compile else self._gradient_step)
+        # the gradient step: the reference step below, or this machine's fast step in its place
+        # (agents/fast/step.py: bf16 weight casts, oneDNN's fused kernels, the fused Adam + soft update)
+        self.fast, self.fused_update_note = fast_step(
+            self.online, self.target, self.optimizer, precision=self.precision, device=self.device,
+            compile=cfg.compile, fused_adam=cfg.fused_adam, amsgrad=cfg.amsgrad, want_fused_update=cfg.fused_update)
+        step = self.fast or self.reference_step
+        self._step = torch.compile(step, mode=cfg.compile_mode, dynamic=False) if cfg.compile else step
 
     # ------------------------------------------------------------------------------------------
     # collection: one synchronous step of all environments
@@ -363,11 +329,9 @@ class Trainer:
                 avail[:, LAND] = land_ok
                 actions = sample_actions(avail / avail.sum(1, keepdims=True), self.policy_rng)
         else:  # Eq. 28: soft-max over Q / beta, one batched forward for all active UAVs
-            if self._update is not None:  # its bf16 copy of the online weights is current: no copy
-                weights = self._update.weights()[0]
-            else:
+            weights = self.fast.acting_weights() if self.fast is not None else None
+            if weights is None:  # the fused update's bf16 copy of the online weights is current: no copy
                 sync_acting_copy(self._acting, self.online)
-                weights = None
             q = batched_q(self._acting, packed, energy, cfg.variant, g=cfg.global_cell,
                           energy_scale=self.energy_scale, device=self.device,
                           precision=self.precision, channels_last=cfg.channels_last, pad=cfg.inference_pad,
@@ -431,41 +395,24 @@ class Trainer:
             self._recording[starting] = True
 
     # ------------------------------------------------------------------------------------------
-    # one gradient step (compiled when cfg.compile; sample_batch has already converted the views)
+    # one gradient step
     # ------------------------------------------------------------------------------------------
-    def _gradient_step(self, s, energy, action, reward, done, s2, next_energy, next_land_ok=None, discount=None):
-        """s, s2: float branch tensors of s and s' (`sample_batch`); discount [B]: the n-step bootstrap's
-        gamma^k (None: gamma)."""
-        cfg = self.cfg
-        bf16, dtype = self.precision == "bf16", self.step_dtype
-        if self._update is not None:  # bf16 copies the last fused update wrote; gradients land on them
-            online, target = self._update.weights()
-        else:
-            # bf16: the weights cast once per step (the online cast is differentiable: its gradient
-            # reaches the fp32 master weights), i.e. what bf16 autocast computes, without its
-            # per-forward casts
-            online = cast_params(self.online, dtype) if bf16 else self.online.param_dict()
+    def reference_step(self, b, gamma, tau: float):
+        """One DDQN gradient step on the modules, straight from Eq. 26-27: the target network's value
+        at the online network's argmax over the available actions of s' (no gradient), the squared
+        error on Q(s, a), one Adam step, one soft target update; bf16 under autocast. b: a `Batch`
+        with float views (`sample_batch`); gamma: float or [B] (n-step). Returns (loss, mean Q(s, a))."""
+        with autocast(self.device, self.precision):
             with torch.no_grad():
-                target = cast_params(self.target, dtype) if bf16 else self.target.param_dict()
-        with torch.no_grad():
-            online_now = {n: p.detach() for n, p in online.items()}
-            if self._fused:  # both networks on s' in one pass of fused oneDNN kernels
-                q_next_online, q_next_target = fused_q(self.online, [online_now, target], s2, next_energy)
-            else:
-                q_next_online = q_with_params(self.online, online_now, s2, next_energy)
-                q_next_target = q_with_params(self.online, target, s2, next_energy)
-            q_next_online = mask_unavailable(q_next_online.float(), next_land_ok)
-            y = ddqn_target(reward, done, q_next_online, q_next_target.float(),
-                            cfg.gamma if discount is None else discount)
-        q = q_with_params(self.online, online, s, energy).float()
-        loss, q_taken = td_loss(q, action, y)
+                q_next_online = mask_unavailable(self.online(b.next_views, b.next_energy).float(), b.next_land_ok)
+                q_next_target = self.target(b.next_views, b.next_energy).float()
+                y = ddqn_target(b.reward, b.done, q_next_online, q_next_target, gamma)
+            q = self.online(b.views, b.energy).float()
+        loss, q_taken = td_loss(q, b.action, y)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        if self._update is not None:
-            self._update.step(cfg.tau)  # the same Adam step and soft update, and the next bf16 copies
-        else:
-            self.optimizer.step()
-            soft_update_(self.target, self.online, cfg.tau)
+        self.optimizer.step()
+        soft_update_(self.target, self.online, tau)
         return loss.detach(), q_taken.detach().mean()
 
     def sample_batch(self):
@@ -475,8 +422,7 @@ class Trainer:
 
     def gradient_step(self) -> None:
         b = self.sample_batch()
-        loss, q = self._step_fn(b.views, b.energy, b.action, b.reward, b.done, b.next_views, b.next_energy,
-                                b.next_land_ok, b.discount)
+        loss, q = self._step(b, self.cfg.gamma if b.discount is None else b.discount, self.cfg.tau)
         self._acc += torch.stack([loss.double(), q.double(), self._one])  # no host sync per step
         self.grad_steps += 1
 

@@ -94,7 +94,7 @@ def test_forcing_the_portable_path_turns_every_fast_kernel_off(monkeypatch):
     cfg = make_config("smoke", world="tight", precision="auto", channels_last=True, fused_update=True,
                       buffer_size=400, batch_size=16)
     t = Trainer(cfg, None, progress=False)
-    assert t.precision == "fp32" and t.fused_update_note.startswith("not applicable") and not t._fused
+    assert t.precision == "fp32" and t.fused_update_note.startswith("not applicable") and t.fast is None
     while len(t.buffer) < t.prefill_target:
         t.collect_step(random_actions=True)
     t.gradient_step()  # the reference step runs

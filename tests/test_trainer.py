@@ -120,15 +120,14 @@ def test_gradient_step_is_the_reference_ddqn_step(precision, channels_last, fuse
     cfg = make_config("smoke", world="tight", precision=precision, channels_last=channels_last,
                       fused_adam=True, fused_update=fused_update, buffer_size=400, batch_size=16, n_step=n_step)
     fast, ref = Trainer(cfg, None, progress=False), Trainer(cfg, None, progress=False)
-    assert (fast._update is not None) == fused_update
+    assert (fast.fast is not None and fast.fast.update is not None) == fused_update
     for t in (fast, ref):
         while len(t.buffer) < t.prefill_target:
             t.collect_step(random_actions=True)
     for _ in range(4):
         b = fast.sample_batch()  # float views, read straight from the buffer (agents.fast.unpack)
         assert (b.discount is None) == (n_step == 1)
-        loss_fast, _ = fast._step_fn(b.views, b.energy, b.action, b.reward, b.done, b.next_views, b.next_energy,
-                                     b.next_land_ok, b.discount)
+        loss_fast, _ = fast._step(b, cfg.gamma if b.discount is None else b.discount, cfg.tau)
         loss_ref = _reference_gradient_step(ref, ref.buffer.gather(b.index))
         assert math.isclose(float(loss_fast), float(loss_ref), rel_tol=1e-5)
     for net in ("online", "target"):
@@ -156,7 +155,7 @@ def test_fused_update_changes_nothing_but_speed():
         cfg = make_config("smoke", world="tight", precision="bf16", channels_last=True, fused_adam=True,
                           fused_update=on, buffer_size=400, batch_size=16)
         t = Trainer(cfg, None, progress=False)
-        assert (t._update is not None) == on
+        assert (t.fast is not None and t.fast.update is not None) == on
         while len(t.buffer) < t.prefill_target:
             t.collect_step(random_actions=True)
         for _ in range(6):  # behaviour-policy collection between gradient steps
@@ -208,7 +207,7 @@ def test_presets_take_orthogonal_options_and_reject_unknown_names():
 
 
 def test_cli_lists_valid_names_for_unknown_ones(capsys):
-    from agents.cli import main_train
+    from suite.train_cli import main_train
 
     for opt, bad, good in [("--preset", "fast", "smoke"), ("--variant", "x", "global_local+centering"),
                            ("--penalty", "x", "manhattan"), ("--world", "x", "tight")]:
@@ -225,7 +224,7 @@ def test_cli_lists_valid_names_for_unknown_ones(capsys):
     (["--preset", "smoke", "--record-every", "-2"], "--record-every=-2 must be >= 0"),
 ])
 def test_cli_bad_values_name_the_flag_before_any_work(capsys, argv, needle):
-    from agents.cli import main_train
+    from suite.train_cli import main_train
 
     with pytest.raises(SystemExit) as exc:
         main_train(argv)
@@ -233,7 +232,7 @@ def test_cli_bad_values_name_the_flag_before_any_work(capsys, argv, needle):
 
 
 def test_params_cli_rejects_a_map_too_small(capsys):
-    from agents.cli import main_params
+    from suite.train_cli import main_params
 
     with pytest.raises(SystemExit) as exc:
         main_params(["--map-size", "10"])
@@ -241,7 +240,7 @@ def test_params_cli_rejects_a_map_too_small(capsys):
 
 
 def test_set_overrides_are_typed_by_the_field_and_checked():
-    from agents.cli import parse_overrides
+    from suite.train_cli import parse_overrides
 
     got = parse_overrides(["temperature=1.5", "compile=true", "num_envs=8", "difficulty=2,1", "precision=bf16"])
     assert got == {"temperature": 1.5, "compile": True, "num_envs": 8, "difficulty": (2, 1), "precision": "bf16"}
@@ -253,7 +252,7 @@ def test_set_overrides_are_typed_by_the_field_and_checked():
 
 
 def test_cli_set_reaches_the_config_and_is_refused_on_resume(capsys, tmp_path):
-    from agents.cli import main_train
+    from suite.train_cli import main_train
 
     assert main_train(["--preset", "smoke", "--set", "temperature=0", "--out", str(tmp_path / "r")]) == 2
     assert "temperature=0.0 must be > 0" in capsys.readouterr().err
@@ -394,7 +393,7 @@ def test_sigkill_resume_ends_with_the_same_parameters(runs):
 
 
 def test_resume_without_checkpoint_is_a_clear_error(tmp_path, capsys):
-    from agents.cli import main_train
+    from suite.train_cli import main_train
 
     (tmp_path / "empty").mkdir()
     assert main_train(["--resume", str(tmp_path / "empty")]) == 2
@@ -531,7 +530,7 @@ def test_train_refuses_a_non_empty_folder_and_leaves_nothing_half_made(tmp_path,
     """`train --out` into a folder holding other files is refused; a run that fails before its first
     checkpoint removes the folder it made (or empties the empty one it was given), so no folder is
     left that `--resume` could not start from."""
-    from agents.cli import main_train
+    from suite.train_cli import main_train
     from agents.trainer import Trainer, train
 
     busy = tmp_path / "busy"
