@@ -1,39 +1,13 @@
-"""`python -m benchmark <command>`: the suite's one entry point; wires command names to implementations."""
+"""`python -m benchmark <command>`: the suite's documented entry point, a door to `suite.__main__.main`.
+
+It only hands its argv to the command table of the composition root (`suite/__main__.py`). It is
+the one module below `suite/` that imports it: the single exception of tests/test_layout.py.
+"""
 from __future__ import annotations
 
-import importlib
 import sys
 
-# command -> (module, help). Modules are imported only when their command runs.
-COMMANDS = {
-    "bench": ("benchmark.bench", "speed figures as one JSON object"),
-    "params": ("agents.cli", "trainable-parameter counts of the four map-processing variants"),
-    "train": ("agents.cli", "train an RTN-Explorer (DDQN) agent"),
-    "curves": ("agents.curves", "draw a training run's learning curve (PNG)"),
-    "evaluate": ("benchmark.evaluate", "evaluate a policy on seeded episodes"),
-    "replay": ("benchmark.recording", "convert an MCAP recording to Rerun"),
-    "recover": ("benchmark.recording", "salvage a truncated MCAP recording"),
-    "diagnose": ("agents.diagnose", "landing probe (would a trained agent land if it were home?); "
-                                    "'diagnose failures': why UAVs crash (loops, blocked, turned too late)"),
-    "sweep": ("benchmark.sweep", "train and evaluate a grid of configurations"),
-}
-
-
-def main(argv=None) -> int:
-    argv = sys.argv[1:] if argv is None else list(argv)
-    if not argv or argv[0] in ("-h", "--help"):
-        print("usage: python -m benchmark <command> [options]\n\ncommands:")
-        for name, (_, text) in COMMANDS.items():
-            print(f"  {name:<10} {text}")
-        return 0 if argv else 2
-    name, rest = argv[0], argv[1:]
-    if name not in COMMANDS:
-        print(f"unknown command {name!r}; allowed values: {', '.join(COMMANDS)}", file=sys.stderr)
-        return 2
-    module = importlib.import_module(COMMANDS[name][0])
-    entry = getattr(module, f"main_{name}", None) or module.main
-    return int(entry(rest) or 0)
-
+from suite.__main__ import main
 
 if __name__ == "__main__":
     sys.exit(main())

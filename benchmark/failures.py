@@ -23,17 +23,14 @@ draws one figure (what it found for the committed agent: docs/deviations.md §2)
 """
 from __future__ import annotations
 
-import argparse
-import json
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-__all__ = ["Trajectories", "crash_records", "classify", "failure_table", "LOOP_STEPS", "LOOP_CELLS", "CAUSES",
-           "main_failures", "collate"]
+__all__ = ["Trajectories", "crash_records", "classify", "analyse", "failure_table", "draw", "collate", "LOOP_STEPS",
+           "LOOP_CELLS", "CAUSES"]
 
 #: A loop: the last LOOP_STEPS or more steps of a crashed UAV within at most LOOP_CELLS distinct cells.
 LOOP_STEPS = 30
@@ -186,83 +183,6 @@ def draw(table: pd.DataFrame, path: Path, title: str) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
-
-
-def main_failures(argv=None) -> int:
-    """`python -m benchmark diagnose failures`: classify the crashes of a policy under each action selection."""
-    from benchmark.env.config import PENALTIES, WORLD_PRESETS, check_difficulty
-
-    from .registry import POLICY_NAMES, make_policy
-
-    p = argparse.ArgumentParser(prog="python -m benchmark diagnose failures", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--policy", default="rtn", help=f"policy name: {', '.join(POLICY_NAMES)} (default rtn)")
-    p.add_argument("--checkpoint", default=None, help="checkpoint of a learned policy")
-    p.add_argument("--action-selections", nargs="+", default=None, metavar="SEL",
-                   help="of a learned policy (default: greedy softmax:0.1)")
-    p.add_argument("--uavs", type=int, nargs="+", default=[2, 4, 6])
-    p.add_argument("--episodes", type=int, default=40, help="episodes per UAV count (default 40)")
-    p.add_argument("--seed", type=int, default=2_000_000,
-                   help="episode stream (default 2,000,000: the validation stream, not the tables' seed 0)")
-    p.add_argument("--difficulty", type=int, nargs=2, default=[1, 1])
-    p.add_argument("--penalty", default="shortest_path", help=f"{', '.join(PENALTIES)}")
-    p.add_argument("--world", default="paper", help=f"{', '.join(WORLD_PRESETS)}")
-    p.add_argument("--out", default=None, help="folder for crashes.csv, table.csv, table.md and failures.png")
-    p.add_argument("--force", action="store_true", help="overwrite files in --out")
-    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
-    args = p.parse_args(sys.argv[1:] if argv is None else argv)
-    if args.policy not in POLICY_NAMES:
-        p.error(f"--policy={args.policy!r}; allowed values: {', '.join(POLICY_NAMES)}")
-    if args.penalty not in PENALTIES or args.world not in WORLD_PRESETS:
-        p.error(f"--penalty / --world: allowed values {', '.join(PENALTIES)} / {', '.join(WORLD_PRESETS)}")
-    if args.episodes < 1:
-        p.error("--episodes must be >= 1")
-    out = Path(args.out) if args.out else None
-    names = ("crashes.csv", "table.csv", "table.md", "failures.png")
-    if out is not None and not args.force and any((out / n).exists() for n in names):
-        p.error(f"--out {out} already holds results; pass --force to overwrite")
-    learned = args.policy == "rtn" or args.checkpoint is not None
-    selections = args.action_selections or (["greedy", "softmax:0.1"] if learned else [None])
-    import torch
-
-    torch.set_num_threads(max(1, args.threads))
-    from .env import world_preset
-
-    difficulty = check_difficulty(args.difficulty)
-    config = world_preset(args.world, args.penalty)
-    episodes, crashes = [], []
-    for sel in selections:
-        try:
-            policy = make_policy(args.policy, checkpoint=args.checkpoint, world_config=config, seed=args.seed,
-                                 device="cpu", action_selection=sel)
-        except (ValueError, OSError, RuntimeError) as err:
-            p.error(f"--policy {args.policy}: {err}")
-        ep, cr = analyse(policy, uavs=args.uavs, episodes=args.episodes, seed=args.seed, difficulty=difficulty,
-                         world=args.world, penalty=args.penalty)
-        name = sel or ""
-        ep["action_selection"] = name
-        cr.insert(0, "action_selection", name)
-        episodes.append(ep)
-        crashes.append(cr)
-    episodes, crashes = pd.concat(episodes, ignore_index=True), pd.concat(crashes, ignore_index=True)
-    table = failure_table(episodes, crashes)
-    text = table.to_string(index=False, float_format=lambda v: f"{v:.1f}")
-    print(text)
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-        crashes.to_csv(out / "crashes.csv", index=False)
-        table.to_csv(out / "table.csv", index=False)
-        command = "python -m benchmark diagnose failures " + " ".join(sys.argv[1:] if argv is None else argv)
-        (out / "table.md").write_text(
-            f"# Why UAVs crash: {args.policy} {args.checkpoint or ''}\n\nGenerated by `{command}`; "
-            f"{args.episodes} episodes per UAV count of seed {args.seed}, difficulty {list(difficulty)}. A loop: the "
-            f"last >= {LOOP_STEPS} steps within <= {LOOP_CELLS} cells, begun with the energy to get home "
-            "(`benchmark/failures.py`).\n\n```\n" + text + "\n```\n\n" + json.dumps(
-                {"checkpoint": args.checkpoint, "seed": args.seed, "uavs": args.uavs}) + "\n")
-        draw(table, out / "failures.png", f"{args.policy} {Path(args.checkpoint).parent.name if args.checkpoint else ''}"
-             f" (seed {args.seed}, {args.episodes} episodes per count)")
-        print(f"wrote {out}/crashes.csv, table.csv, table.md, failures.png")
-    return 0
 
 
 def collate(root) -> Path:

@@ -198,7 +198,7 @@ class RegistryError(ValueError):
 def _entry(exp: str, raw: dict) -> Entry:
     from benchmark.env import PENALTIES
     from benchmark.env.config import check_difficulty
-    from benchmark.registry import POLICY_NAMES
+    from suite.registry import POLICY_NAMES
     where = f"experiment {exp!r} entry {raw.get('name')!r}"
     for key in ("name", "policy", "penalty", "difficulty"):
         if key not in raw:
@@ -482,7 +482,7 @@ def evaluate_entry(entry: Entry, results, *, world: str, seed: int, episodes: in
     if entry.needs_checkpoint:
         set_torch_threads(threads)
     from benchmark.evaluate import evaluate
-    from benchmark.registry import make_policy
+    from suite.registry import make_policy
     config = world_preset(world, entry.penalty)
     ckpt = entry.checkpoint_path(results) if entry.needs_checkpoint else None
     policy = make_policy(entry.policy, checkpoint=str(ckpt) if ckpt else None, device=device, world_config=config,

@@ -13,8 +13,8 @@ from baselines.random_policy import RandomPolicy
 from benchmark.env import Action, Scenario, WorldConfig, distance_fields, observe, reset, sample_episodes, step
 from benchmark.evaluate import evaluate, run_episodes
 from benchmark.policy import Policy
-from benchmark.registry import POLICY_NAMES, make_policy
 from conftest import ScriptedPolicy
+from suite.registry import POLICY_NAMES, make_policy
 
 A = Action
 

@@ -5,9 +5,10 @@ import numpy as np
 import pytest
 import torch
 
-from agents.diagnose import landing_probe, main_diagnose
+from agents.diagnose import landing_probe
 from agents.policy import LAND
 from benchmark.env.config import world_preset
+from suite.diagnose_cli import main_diagnose
 
 
 class LandsAtHome:

@@ -11,9 +11,10 @@ import pytest
 from baselines.frontier import FrontierPolicy
 from baselines.random_policy import RandomPolicy
 from benchmark.env import Action, Scenario, WorldConfig
-from benchmark.evaluate import COLUMNS, evaluate, main_evaluate, run_episodes, summarize
-from benchmark.registry import POLICY_NAMES
+from benchmark.evaluate import COLUMNS, evaluate, run_episodes, summarize
 from conftest import ScriptedPolicy
+from suite.evaluate_cli import main_evaluate
+from suite.registry import POLICY_NAMES
 
 A = Action
 
@@ -248,9 +249,9 @@ def test_cli_through_the_benchmark_entry_point(capsys, tmp_path):
 
 
 def test_bench_section_quick():
-    from benchmark.bench import bench_eval
+    from suite.bench import bench_eval
     from agents.fast.kernels import kernels, resolve_precision
-    from benchmark.bench import machine
+    from suite.bench import machine
 
     out = bench_eval(quick=True)
     assert out["frontier_episodes_per_min"] > 0 and out["random_episodes_per_min"] > 0
@@ -261,7 +262,7 @@ def test_bench_section_quick():
 
 
 def test_bench_help_lists_every_section(capsys):
-    from benchmark.bench import main as bench_main
+    from suite.bench import main as bench_main
 
     with pytest.raises(SystemExit):
         bench_main(["--help"])
@@ -296,7 +297,7 @@ def test_rtn_and_half_energy_with_a_checkpoint(tmp_path):
 
     import agents.checkpoint as ckpt_mod
     from agents.network import QNetwork
-    from benchmark.registry import make_policy
+    from suite.registry import make_policy
     torch.manual_seed(0)
     net = QNetwork("global_local+centering")
     path = tmp_path / "policy.pt"

@@ -70,7 +70,7 @@ def test_hovering_uavs_all_crash_in_a_one_cell_loop():
 
 
 def test_cli_writes_its_files_and_refuses_to_overwrite(tmp_path, capsys):
-    from benchmark.failures import main_failures
+    from suite.failures_cli import main_failures
 
     out = tmp_path / "f"
     args = ["--policy", "random", "--uavs", "2", "--episodes", "2", "--world", "tight", "--out", str(out)]
@@ -84,7 +84,8 @@ def test_cli_writes_its_files_and_refuses_to_overwrite(tmp_path, capsys):
 
 
 def test_collate_makes_one_row_per_candidate_and_selection(tmp_path):
-    from benchmark.failures import collate, main_failures
+    from benchmark.failures import collate
+    from suite.failures_cli import main_failures
 
     for name in ("a", "b"):
         (tmp_path / name).mkdir()

@@ -1,4 +1,4 @@
-"""benchmark.sweep: grid parsing, the local and Ray backends on tiny smoke runs, rerun/kill/resume, failures.
+"""suite.sweep: grid parsing, the local and Ray backends on tiny smoke runs, rerun/kill/resume, failures.
 
 Every sweep here trains `smoke` runs of 60 gradient steps on the `tight` world and evaluates them on
 2 episodes x UAV counts 2, 3; one local sweep of 2 variants x 2 seeds (module fixture) is the
@@ -19,7 +19,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from benchmark import sweep
+from suite import sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ["--preset", "smoke", "--world", "tight", "--steps", "60", "--penalties", "shortest_path",
@@ -100,7 +100,7 @@ def test_bad_values_name_the_flag_and_the_allowed_values(tmp_path, capsys, argv,
 def test_sweep_and_train_parse_set_alike():
     """`sweep --set` and `train --set` share one parser: the same text gives the same typed values,
     and a config file's JSON values give them too."""
-    from agents.cli import parse_overrides
+    from suite.train_cli import parse_overrides
 
     items = ["temperature=1.5", "compile=on", "num_envs=8", "lr=3e-5", "checkpoint_interval=2e4",
              "precision=bf16", "save_replay=0"]
@@ -142,7 +142,7 @@ def test_default_grid_is_the_whole_grid_with_three_seeds(tmp_path):
 
 
 def test_help_and_dry_run_import_neither_torch_nor_ray():
-    code = ("import sys, benchmark.sweep as s\n"
+    code = ("import sys, suite.sweep as s\n"
             "assert not any(m in sys.modules for m in ('torch', 'ray')), sorted(sys.modules)\n"
             "try:\n    s.main_sweep(['--help'])\nexcept SystemExit as e:\n    assert e.code == 0\n"
             "assert not any(m in sys.modules for m in ('torch', 'ray'))\n")

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .env import VectorEnv, WorldConfig
+from benchmark.env import VectorEnv, WorldConfig
 
 # Sections implemented elsewhere, imported only when run: name -> "module:function"; the function
 # takes the parsed arguments (it may read args.quick and args.repeats) and returns a dict of figures.
@@ -66,9 +66,10 @@ def bench_record(episodes: int = 16, num_uavs: int = 4, repeats: int = 5, seed: 
     import tempfile
     from pathlib import Path
 
-    from .env import sample_episodes
-    from .evaluate import run_episodes
-    from .recording import Recorder
+    from benchmark.env import sample_episodes
+    from benchmark.evaluate import run_episodes
+    from benchmark.recording import Recorder
+
     from .registry import make_policy
 
     config = WorldConfig()
@@ -96,8 +97,8 @@ def bench_record(episodes: int = 16, num_uavs: int = 4, repeats: int = 5, seed: 
 
 def _episodes_per_min(policy, config: WorldConfig, episodes: int, uavs: int, repeats: int) -> float:
     """Median over `repeats` of episodes per minute: generate + run `episodes` batched episodes."""
-    from .env import sample_episodes
-    from .evaluate import run_episodes
+    from benchmark.env import sample_episodes
+    from benchmark.evaluate import run_episodes
 
     rates = []
     for r in range(repeats):
@@ -115,7 +116,7 @@ def _agent_steps_per_s(num_envs: int, uavs: int, iters: int, repeats: int, preci
     from agents.network import QNetwork
     from agents.policy import RTNPolicy
 
-    from .env import observe, reset, sample_episodes
+    from benchmark.env import observe, reset, sample_episodes
 
     config = WorldConfig()
     state = reset(sample_episodes(0, np.arange(num_envs), config, num_uavs=uavs), config)
@@ -143,7 +144,8 @@ def bench_eval(quick: bool = False, repeats: int = 5) -> dict:
 
     from agents.fast.kernels import resolve_precision
 
-    from .env import world_preset
+    from benchmark.env import world_preset
+
     from .registry import make_policy
 
     repeats = 1 if quick else max(1, repeats)

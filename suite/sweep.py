@@ -23,7 +23,7 @@ that raises is recorded as failed (error and traceback in its record) and the ot
 of the same command retries it. Both backends call the same `run_cell`, so they write the same
 files for the same seeds.
 
-Wiring module (like benchmark.registry): agents, torch and ray are imported inside functions only,
+Wiring module (like suite.registry): agents, torch and ray are imported inside functions only,
 so ``--help`` needs neither.
 """
 from __future__ import annotations
@@ -436,7 +436,7 @@ def _train_cell(cell: dict, run_dir: Path) -> tuple[str, int]:
 def _evaluate_cell(cell: dict, run_dir: Path, gradient_steps: int):
     """Per-episode results of the cell's policy.pt on its world, penalty and difficulty."""
     from benchmark.evaluate import evaluate
-    from benchmark.registry import make_policy
+    from suite.registry import make_policy
 
     ev = cell["evaluation"]
     policy = make_policy("rtn", checkpoint=str(run_dir / "policy.pt"), device=cell["device"])

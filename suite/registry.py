@@ -1,8 +1,8 @@
 """The one place that maps policy names to implementations (imported lazily, inside functions)."""
 from __future__ import annotations
 
-from .env import WorldConfig
-from .policy import ActionSelection, Policy
+from benchmark.env import WorldConfig
+from benchmark.policy import ActionSelection, Policy
 
 POLICY_NAMES = ("rtn", "half_energy_return", "frontier", "random")
 """Names accepted by `make_policy` and `python -m benchmark evaluate --policy`."""
