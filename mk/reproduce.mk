@@ -67,7 +67,7 @@ $(eval $(call pf_agent,table2,no_action_mask,global_local+centering,shortest_pat
 $(foreach p,$(PF_FIG4_AGENTS),$(eval $(call pf_agent,fig4,$(p),global_local+centering,$(p),1 1,fp32)))
 $(foreach d,$(PF_FIG5_AGENTS),$(eval $(call pf_agent,fig5,$(d),global_local+centering,shortest_path,$(subst _, ,$(patsubst d%,%,$(d))),fp32)))
 
-.PHONY: table2 fig3 fig4 fig5 fig3-5 reproduce thresholds check-thresholds train-table2 train-fig4 train-fig5
+.PHONY: table2 fig3 fig4 fig5 fig3-5 reproduce results-index thresholds check-thresholds train-table2 train-fig4 train-fig5
 
 train-table2: $(STAMP) $(foreach v,$(PF_TABLE2_AGENTS) no_action_mask,$(RESULTS)/checkpoints/table2/$(v)/agent.pt)
 train-fig4: $(STAMP) $(PF_RTN) $(foreach p,$(PF_FIG4_AGENTS),$(RESULTS)/checkpoints/fig4/$(p)/agent.pt)
@@ -92,6 +92,10 @@ fig3-5: $(STAMP)
 reproduce: $(STAMP)
 	$(PF_EVALUATE) table2 fig3 fig4 fig5
 	$(PF) report table2 fig3 fig4 fig5 --results $(RESULTS)
+
+# ---- results/README.md: the published agents and bench files, generated from results/ -----------------
+results-index: $(STAMP)
+	$(PF) results-index --results $(RESULTS)
 
 # ---- CI thresholds ---------------------------------------------------------------------------------
 thresholds: $(STAMP)

@@ -93,6 +93,11 @@ def _parser() -> argparse.ArgumentParser:
     kp.add_argument("--path", default="bf16-native", help="the folder under results/kernel_paths/ (default bf16-native)")
     _common(kp)
 
+    ri = sub.add_parser("results-index", help="write results/README.md from the files under results/ "
+                                              "(published agents, bench files); --check: exit 1 if stale")
+    ri.add_argument("--check", action="store_true", help="only compare; exit 1 when results/README.md is stale")
+    _common(ri)
+
     ls = sub.add_parser("list", help="the registry: entries, checkpoints and what exists")
     ls.add_argument("--json", action="store_true")
     _common(ls)
@@ -124,6 +129,11 @@ def main(argv=None) -> int:
                                registry=args.registry, device=args.device, out=args.out, progress=args.progress,
                                threads=args.threads)
             return code
+        if args.command == "results-index":
+            from .results_index import write
+            path, current = write(args.results, check=args.check)
+            print(f"{path} is {'current' if current else ('stale' if args.check else 'written')}")
+            return 1 if args.check and not current else 0
         registry = load_registry(args.registry, args.results)
         if args.command == "list":
             return _list(registry, args)
