@@ -172,7 +172,7 @@ class TrainConfig:
     softmax:BETA, epsilon:EPS), one eval.csv row each, on the validation stream seed + eval_seed_offset."""
     record_every: int = 0
     """Record every training episode whose stream index is a multiple of this to an MCAP file under
-    <run>/recordings/ (benchmark.recording; one file per session of the run); 0 records nothing."""
+    <run>/recordings/ (benchmark.recording; one file per process of the run); 0 records nothing."""
 
     def __post_init__(self):
         validate_variant(self.variant)

@@ -314,7 +314,7 @@ class Trainer:
         cfg = self.cfg
         obs = observe(self.env.state, self.world)
         # The exactness check of the integer packing (observations must be multiples of 1/energy_scale)
-        # costs ~8 % of a collection step: run it on the first step of a session and every 1000th.
+        # costs ~8 % of a collection step: run it on the first step of a process and every 1000th.
         check = self._checked_steps == 0 or self.collect_steps % 1000 == 0
         self._checked_steps += 1
         envs, uavs, packed, energy = pack_active(obs, cfg.variant, cfg.global_cell, cfg.local_size,

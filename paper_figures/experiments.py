@@ -356,7 +356,7 @@ def write_missing(results, experiment: str, missing: dict[str, dict], order: lis
 
 
 def training_wall_s(metrics: Path, gradient_steps) -> float | None:
-    """Training wall-clock seconds (all sessions of the run) at its last metrics.csv row up to
+    """Training wall-clock seconds (all processes of the run) at its last metrics.csv row up to
     gradient_steps (every row when unknown), or None without a readable metrics.csv."""
     if not metrics.is_file():
         return None
