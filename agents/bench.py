@@ -218,7 +218,7 @@ def bf16_learning_check(out_dir: str = "results/bf16_check", steps: int = 6_000,
 
     import pandas as pd
 
-    from agents.trainer import train
+    from agents.run import train
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -3,7 +3,8 @@
 Reads top to bottom like CleanRL's ``dqn.py``: the pieces of a run (world, environments, networks,
 optimizer, replay buffer), the collection step, the gradient step (`Trainer.reference_step`, the
 DDQN math of `agents.ddqn` on the modules; this machine's fast step from `agents.fast.step` takes
-its place where it applies), and the loop. What "a step" counts is defined in `agents.config`.
+its place where it applies), the loop, and the checkpoint state. What "a step" counts is defined in
+`agents.config`.
 
 The loop::
 
@@ -17,60 +18,41 @@ The loop::
             target update (tau)
         log / checkpoint / evaluate when a multiple of their interval was crossed
 
-A run folder (`RunFolder`) holds config.json, command.txt, git.json, metrics.csv, eval.csv,
-checkpoints/ (ckpt_<grad step>.pt + the newest replay_<grad step>.pt) and, at the end, policy.pt
-(an inference-only export).
-
-Resume (`resume`): the newest checkpoint restores the networks, the optimizer, every counter, every
-RNG (the behaviour policy's and the replay sampler's numpy Generators, torch's global generator),
-the environments mid-episode (their states and episode counters) and, when `save_replay` is on (the
-default), the replay buffer: the resumed run then continues exactly as the uninterrupted one would
-have (same minibatches, same actions, bit-identical parameters; tests/test_trainer.py checks it with a
-real SIGKILL). Exactness assumes the same machine type, torch build, device and thread count (the
-kernels' summation order depends on them). What differs: the wall-clock and rate columns of metrics.csv, and the metrics/eval rows written after
-the checkpoint by the killed process (they are dropped and re-written). Without the replay file the
-buffer restarts empty and is refilled by the behaviour policy (no gradient steps meanwhile) to the
-prefill level; from then on the run differs from an uninterrupted one.
+Run management (the run folder, train / resume / continue, the CSV logs) is in `agents.run` and
+`agents.run_folder`; the trainer hands its metrics and evaluation rows to its `RunFolder`.
 """
 from __future__ import annotations
 
 import collections
-import contextlib
 import copy
-import csv
-import datetime as _dt
 import json
-import os
 import platform
-import shlex
-import shutil
-import subprocess
 import sys
 import time
-from dataclasses import asdict, replace
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from agents.checkpoint import (REPLAY_FORMAT, TRAIN_FORMAT, CheckpointError, check_same_network, checkpoint_paths,
-                               latest_checkpoint, load_checkpoint, network_info, save_checkpoint, export_policy)
-from agents.config import TrainConfig, config_from_dict
+                               load_checkpoint, network_info, save_checkpoint, export_policy)
+from agents.config import TrainConfig
 from agents.ddqn import ddqn_target, soft_update_, td_loss
 from agents.fast.kernels import bf16_native, kernels, resolve_precision
 from agents.fast.step import fast_step
-from agents.network import QNetwork, count_parameters
+from agents.network import QNetwork
 from agents.policy import (LAND, RTNPolicy, acting_copy, autocast, batched_q, landing_available, mask_unavailable,
                            pack_active, resolve_device, sample_actions, softmax_policy, sync_acting_copy,
                            world_energy_scale)
 from agents.replay import ReplayBuffer
+from agents.run_folder import RunFolder, git_info
 from benchmark.env import NUM_ACTIONS, EnvState, VectorEnv, observe, world_preset
 from benchmark.env.maps import sample_episodes
-from benchmark.env.metrics import episode_metrics
 from benchmark.evaluate import run_episodes
 
-__all__ = ["ddqn_target", "td_loss", "softmax_policy", "soft_update_", "Trainer", "train", "resume", "evaluate",
-           "METRICS_COLUMNS", "EVAL_COLUMNS"]
+__all__ = ["ddqn_target", "td_loss", "softmax_policy", "soft_update_", "Trainer", "evaluate", "env_state_dict",
+           "load_env_state"]
 
 
 # ==============================================================================================
@@ -83,127 +65,7 @@ __all__ = ["ddqn_target", "td_loss", "softmax_policy", "soft_update_", "Trainer"
 
 
 # ==============================================================================================
-# 2. Small helpers: world state <-> tensors, git, CSV
-# ==============================================================================================
-
-METRICS_COLUMNS = ("grad_step", "env_steps", "transitions", "episodes", "loss", "mean_q", "exploration_rate",
-                   "return_rate", "episode_return", "buffer_size", "transitions_per_s", "grad_steps_per_s", "wall_s")
-"""metrics.csv: loss and mean_q are means over the gradient steps since the previous row; the three
-episode columns are pooled over the latest `stats_window` finished episodes (return rate = returned /
-launched UAVs, episode_return = mean undiscounted return per UAV); the rates are since the previous row."""
-EVAL_COLUMNS = ("grad_step", "episodes", "exploration_rate", "return_rate", "returned", "launched", "mean_steps",
-                "wall_s", "action_selection")
-TIMING_COLUMNS = ("transitions_per_s", "grad_steps_per_s", "wall_s")
-
-
-def _state_to_tensors(state: EnvState | None) -> dict | None:
-    if state is None:
-        return None
-    return {k: torch.from_numpy(np.array(v, copy=True)) for k, v in asdict(state).items()}
-
-
-def _state_from_tensors(d: dict | None) -> EnvState | None:
-    if d is None:
-        return None
-    return EnvState(**{k: v.numpy().copy() for k, v in d.items()})
-
-
-def env_state_dict(env: VectorEnv) -> dict:
-    """Everything a VectorEnv needs to continue its episode streams exactly (state mid-episode,
-    the pre-generated next episodes, per-environment episode counters)."""
-    d = env.state_dict()
-    return {"next": torch.from_numpy(d["next"]), "stale": torch.from_numpy(d["stale"]),
-            "state": _state_to_tensors(d["state"]), "ahead": _state_to_tensors(d["ahead"])}
-
-
-def load_env_state(env: VectorEnv, d: dict) -> None:
-    env.load_state_dict({"next": d["next"].numpy(), "stale": d["stale"].numpy(),
-                         "state": _state_from_tensors(d["state"]), "ahead": _state_from_tensors(d["ahead"])})
-
-
-def git_info(root: Path | None = None) -> dict:
-    """Commit and dirty flag of the source tree (None when git or the repository is unavailable)."""
-    root = root or Path(__file__).resolve().parents[1]
-    out = {"commit": None, "dirty": None, "status": []}
-    try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10)
-        if commit.returncode == 0:
-            out["commit"] = commit.stdout.strip()
-        status = subprocess.run(["git", "status", "--porcelain"], cwd=root, capture_output=True, text=True,
-                                timeout=20)
-        if status.returncode == 0:
-            lines = [ln for ln in status.stdout.splitlines() if ln.strip()]
-            out["dirty"] = bool(lines)
-            out["status"] = lines[:200]
-    except (OSError, subprocess.SubprocessError) as err:
-        out["error"] = str(err)
-    return out
-
-
-def _fmt(v) -> str:
-    if isinstance(v, float):
-        return "" if np.isnan(v) else repr(v)
-    return str(v)
-
-
-def _truncate_csv(path: Path, max_step: int) -> None:
-    """Keep the header and the rows with grad_step <= max_step (rows a killed process wrote late)."""
-    if not path.is_file():
-        return
-    with open(path, newline="") as f:
-        rows = list(csv.reader(f))
-    if not rows:
-        return
-    keep = [rows[0]] + [r for r in rows[1:] if r and int(r[0]) <= max_step]
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with open(tmp, "w", newline="") as f:
-        csv.writer(f).writerows(keep)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def _append_csv(path: Path, columns, row: dict) -> None:
-    new = not path.is_file() or path.stat().st_size == 0
-    if not new:
-        _add_missing_columns(path, columns)
-    with open(path, "a", newline="") as f:
-        w = csv.writer(f)
-        if new:
-            w.writerow(columns)
-        w.writerow([_fmt(row[c]) for c in columns])
-        f.flush()
-
-
-#: What a column added to a run's CSV later held before it existed (evaluations were greedy then).
-_EARLIER_VALUE = {"action_selection": "greedy"}
-
-
-def _add_missing_columns(path: Path, columns) -> None:
-    """Rewrite a CSV written before some of `columns` existed with them (earlier rows: `_EARLIER_VALUE`)."""
-    with open(path, newline="") as f:
-        rows = list(csv.reader(f))
-    header = rows[0]
-    if header == list(columns):
-        return
-    missing = [c for c in columns if c not in header]
-    if not missing or any(c not in columns for c in header):
-        return
-    out = [list(columns)] + [[dict(zip(header, r)).get(c, _EARLIER_VALUE.get(c, "")) for c in columns]
-                             for r in rows[1:] if r]
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with open(tmp, "w", newline="") as f:
-        csv.writer(f).writerows(out)
-    os.replace(tmp, path)
-
-
-def default_run_dir(cfg: TrainConfig, root: str | Path = "runs") -> Path:
-    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    return Path(root) / f"{stamp}_{cfg.variant}_{cfg.penalty}"
-
-
-# ==============================================================================================
-# 3. Greedy evaluation (seeded episodes, separate from the training stream)
+# 2. Greedy evaluation (seeded episodes, separate from the training stream)
 # ==============================================================================================
 
 
@@ -225,19 +87,22 @@ def evaluate(policy, world, difficulty, episodes: int, seed: int, num_uavs: int 
 
 
 # ==============================================================================================
-# 4. The trainer
+# 3. The trainer
 # ==============================================================================================
 
 
 class Trainer:
     """One DDQN run: build everything from `cfg`; `run()` trains to `cfg.total_gradient_steps`.
 
-    run_dir: the run folder (created). progress: tqdm bar (default: only on a TTY).
+    run_dir: the run folder (`agents.run_folder.RunFolder`: the trainer hands it the metrics.csv and
+    eval.csv rows and writes checkpoints/ and policy.pt into it; None: nothing is written).
+    progress: tqdm bar (default: only on a TTY).
     """
 
     def __init__(self, cfg: TrainConfig, run_dir: str | Path | None = None, progress: bool | None = None):
         self.cfg = cfg
         self.run_dir = Path(run_dir) if run_dir is not None else None
+        self.folder = RunFolder(self.run_dir) if self.run_dir is not None else None
         self.progress = sys.stderr.isatty() if progress is None else progress
         if cfg.threads > 0:
             torch.set_num_threads(cfg.threads)
@@ -364,13 +229,13 @@ class Trainer:
     def _open_recorder(self) -> None:
         """Record every cfg.record_every-th episode (by stream index) that starts from now on."""
         from benchmark.recording import Recorder  # only when recording is asked for
-        folder = self.run_dir / "recordings"
-        folder.mkdir(parents=True, exist_ok=True)
+        recordings = self.run_dir / "recordings"
+        recordings.mkdir(parents=True, exist_ok=True)
         meta = {"policy": {"name": "rtn-training", "variant": self.cfg.variant, "behaviour": "soft-max",
                            "temperature": self.cfg.temperature},
                 "config": asdict(self.cfg), "seed": self.cfg.seed, "git": git_info(),
                 "from_gradient_step": self.grad_steps}
-        self.recorder = Recorder(folder / f"train_from_{self.grad_steps:09d}.mcap", meta)
+        self.recorder = Recorder(recordings / f"train_from_{self.grad_steps:09d}.mcap", meta)
         self._recording = np.zeros(self.cfg.num_envs, dtype=bool)  # [E] env's current episode is recorded
         state = self.env.state  # episodes already under way (after a resume) are not recorded
         starting = np.flatnonzero((state.t == 0) & (state.episode_id % self.cfg.record_every == 0))
@@ -519,8 +384,8 @@ class Trainer:
         self._acc.zero_()
         self._last_t, self._last_trans, self._last_grad = now, self.transitions, self.grad_steps
         self.last_log = self.grad_steps
-        if self.run_dir is not None:
-            _append_csv(self.run_dir / "metrics.csv", METRICS_COLUMNS, row)
+        if self.folder is not None:
+            self.folder.log_metrics(row)
         if bar is not None and not bar.disable:
             bar.set_postfix(loss=f"{row['loss']:.3g}", expl=f"{row['exploration_rate']:.3f}",
                             ret=f"{row['return_rate']:.3f}", tps=f"{row['transitions_per_s']:.0f}", refresh=False)
@@ -542,9 +407,9 @@ class Trainer:
             rows.append({"grad_step": self.grad_steps, **res, "wall_s": self._now(), "action_selection": selection})
         self.online.train()
         self.last_eval = self.grad_steps
-        if self.run_dir is not None:
+        if self.folder is not None:
             for res in rows:
-                _append_csv(self.run_dir / "eval.csv", EVAL_COLUMNS, res)
+                self.folder.log_eval(res)
         return rows[0]
 
     # ------------------------------------------------------------------------------------------
@@ -574,14 +439,14 @@ class Trainer:
     def save(self) -> Path | None:
         if self.run_dir is None:
             return None
-        folder = self.run_dir / "checkpoints"
+        ckpt_dir = self.run_dir / "checkpoints"
         step = self.grad_steps
         replay_file = None
         if self.cfg.save_replay:  # written first: a checkpoint never points to a replay file that is not there
             replay_file = f"replay_{step:09d}.pt"
-            save_checkpoint(folder / replay_file, {"grad_steps": step, "buffer": self.buffer.state_dict()},
+            save_checkpoint(ckpt_dir / replay_file, {"grad_steps": step, "buffer": self.buffer.state_dict()},
                             REPLAY_FORMAT)
-        path = folder / f"ckpt_{step:09d}.pt"
+        path = ckpt_dir / f"ckpt_{step:09d}.pt"
         save_checkpoint(path, self.state_body(replay_file), TRAIN_FORMAT)
         self.last_ckpt = step
         # prune: the newest keep_checkpoints periodic ones (the final one is always kept), newest replay only
@@ -589,13 +454,13 @@ class Trainer:
         for s, p in periodic[:-self.cfg.keep_checkpoints]:
             if p != path:
                 p.unlink(missing_ok=True)
-        for p in folder.glob("replay_*.pt"):
+        for p in ckpt_dir.glob("replay_*.pt"):
             if p.name != replay_file:
                 p.unlink(missing_ok=True)
         return path
 
     def load_body(self, body: dict, path: Path, load_replay: bool = True) -> None:
-        """Restore everything from a checkpoint body (see `resume`)."""
+        """Restore everything from a checkpoint body (see `agents.run.resume`)."""
         check_same_network(network_info(self.online), body["network"], path)
         self.online.load_state_dict(body["online"])
         self.target.load_state_dict(body["target"])
@@ -637,242 +502,30 @@ def _sub_seed(seed: int, stream: int) -> np.random.SeedSequence:
 
 
 # ==============================================================================================
-# 5. Entry points
+# 4. Checkpoint state of the environments (numpy arrays <-> tensors for the safe loader)
 # ==============================================================================================
 
 
-def refuse_existing_run(run_dir: str | Path, keep=()) -> None:
-    """FileExistsError if `run_dir` already holds a run (a checkpoint or metrics.csv), or anything else
-    but the files named in `keep` (a caller's own, e.g. the sweep's log): a new run goes into a new or
-    empty folder."""
-    run_dir = Path(run_dir)
-    if checkpoint_paths(run_dir) or (run_dir / "metrics.csv").exists():
-        raise FileExistsError(f"run folder {run_dir} already holds a run; use --resume {run_dir} or another --out")
-    if run_dir.exists() and (not run_dir.is_dir() or any(p.name not in keep for p in run_dir.iterdir())):
-        raise FileExistsError(f"--out {run_dir} is not an empty folder and holds no run; give a new or empty folder")
+def _state_to_tensors(state: EnvState | None) -> dict | None:
+    if state is None:
+        return None
+    return {k: torch.from_numpy(np.array(v, copy=True)) for k, v in asdict(state).items()}
 
 
-def _run_changes(total_gradient_steps: int | None, device: str | None, threads: int | None) -> dict:
-    """The TrainConfig fields a resumed or continued run may change (those given)."""
-    changes = {}
-    if total_gradient_steps is not None:
-        changes["total_gradient_steps"] = int(total_gradient_steps)
-    if device is not None:
-        changes["device"] = device
-    if threads is not None:
-        changes["threads"] = int(threads)
-    return changes
+def _state_from_tensors(d: dict | None) -> EnvState | None:
+    if d is None:
+        return None
+    return EnvState(**{k: v.numpy().copy() for k, v in d.items()})
 
 
-class RunFolder:
-    """The self-describing run folder: config.json, command.txt, git.json, metrics.csv, eval.csv, checkpoints/."""
-
-    def __init__(self, path: str | Path):
-        self.path = Path(path)
-
-    def create(self, cfg: TrainConfig, trainer: Trainer, argv=None, keep=()) -> None:
-        refuse_existing_run(self.path, keep)
-        self.path.mkdir(parents=True, exist_ok=True)
-        (self.path / "checkpoints").mkdir(exist_ok=True)
-        self.write_config(cfg, trainer)
-        with open(self.path / "command.txt", "w") as f:
-            f.write(_command_line(argv) + "\n")
-        with open(self.path / "git.json", "w") as f:
-            json.dump(git_info(), f, indent=2)
-
-    def write_config(self, cfg: TrainConfig, trainer: Trainer, resumes: list | None = None) -> None:
-        info = {
-            "train": cfg.to_dict(),
-            "world": asdict(trainer.world),
-            "network": {**network_info(trainer.online), "trainable_parameters": count_parameters(trainer.online)},
-            "replay_bytes_per_transition": trainer.buffer.bytes_per_transition,
-            "energy_scale": trainer.energy_scale,
-            "environment": {"python": platform.python_version(), "torch": str(torch.__version__), "numpy": str(np.__version__),
-                            "device": str(trainer.device), "torch_threads": torch.get_num_threads(),
-                            "precision": trainer.precision, "fused_update": trainer.fused_update_note,
-                            "kernels": kernels().to_dict(),
-                            "platform": platform.platform(), "processor": platform.processor()},
-            "step_definitions": {
-                "env_step": "one synchronous step of one environment (all its active UAVs act)",
-                "transition": "one (s, a, r, s', done) of one active UAV",
-                "grad_step": "one Adam update on batch_size transitions + one soft target update",
-            },
-            "resumes": resumes or [],
-        }
-        tmp = self.path / ".config.json.tmp"
-        with open(tmp, "w") as f:
-            json.dump(info, f, indent=2, default=list)
-        os.replace(tmp, self.path / "config.json")
+def env_state_dict(env: VectorEnv) -> dict:
+    """Everything a VectorEnv needs to continue its episode streams exactly (state mid-episode,
+    the pre-generated next episodes, per-environment episode counters)."""
+    d = env.state_dict()
+    return {"next": torch.from_numpy(d["next"]), "stale": torch.from_numpy(d["stale"]),
+            "state": _state_to_tensors(d["state"]), "ahead": _state_to_tensors(d["ahead"])}
 
 
-def _command_line(argv=None) -> str:
-    line = shlex.join([sys.executable, *sys.argv])
-    if argv is not None:
-        line += "\n# argv of main_train: " + shlex.join(list(argv))
-    return line
-
-
-def train(cfg: TrainConfig, run_dir: str | Path | None = None, progress: bool | None = None, argv=None,
-          keep=()) -> Path:
-    """Train from scratch into `run_dir` (default runs/<timestamp>_<variant>_<penalty>); returns the folder.
-    keep: names of files the caller already put in run_dir (they neither block nor get removed)."""
-    run_dir = Path(run_dir) if run_dir is not None else default_run_dir(cfg)
-    folder = RunFolder(run_dir)
-    refuse_existing_run(run_dir, keep)
-    with _removed_unless_checkpointed(run_dir, keep):
-        trainer = Trainer(cfg, run_dir, progress)
-        folder.create(cfg, trainer, argv, keep)
-        trainer.run()
-    return run_dir
-
-
-@contextlib.contextmanager
-def _removed_unless_checkpointed(run_dir: Path, keep=()):
-    """A run that fails (or is interrupted) before its first checkpoint leaves no folder that
-    `--resume` could not start from: the new `run_dir` is removed again, an existing one emptied
-    (but for the files named in `keep`)."""
-    existed = run_dir.exists()
-    try:
-        yield
-    except BaseException:
-        if run_dir.is_dir() and not checkpoint_paths(run_dir):
-            if not existed:
-                shutil.rmtree(run_dir)
-            else:
-                for p in run_dir.iterdir():
-                    if p.name not in keep:
-                        shutil.rmtree(p) if p.is_dir() else p.unlink()
-        raise
-
-
-def resume(run_dir: str | Path, total_gradient_steps: int | None = None, progress: bool | None = None,
-           device: str | None = None, threads: int | None = None, argv=None) -> Path:
-    """Continue a (killed) run from its newest checkpoint; `total_gradient_steps` may extend it."""
-    run_dir = Path(run_dir)
-    path = latest_checkpoint(run_dir)
-    body = load_checkpoint(path, TRAIN_FORMAT)
-    cfg = config_from_dict(body["config"])
-    changes = _run_changes(total_gradient_steps, device, threads)
-    cfg = replace(cfg, **changes)
-    for stale in (run_dir / "checkpoints").glob(".*.tmp"):  # a write the killed process did not finish
-        stale.unlink(missing_ok=True)
-    trainer = Trainer(cfg, run_dir, progress)
-    trainer.load_body(body, path, load_replay=cfg.save_replay)
-    step = trainer.grad_steps
-    _truncate_csv(run_dir / "metrics.csv", step)
-    _truncate_csv(run_dir / "eval.csv", step)
-    prev = []
-    cfg_file = run_dir / "config.json"
-    if cfg_file.is_file():
-        try:
-            prev = json.loads(cfg_file.read_text()).get("resumes", [])
-        except (OSError, ValueError):
-            prev = []
-    prev.append({"from_checkpoint": path.name, "grad_step": step, "at": _dt.datetime.now().isoformat(timespec="seconds"),
-                 "changes": changes, "git": git_info(), "replay_restored": bool(getattr(trainer, "replay_restored", False))})
-    RunFolder(run_dir).write_config(cfg, trainer, prev)
-    with open(run_dir / "command.txt", "a") as f:
-        f.write(f"# resumed at gradient step {step} from {path.name}:\n{_command_line(argv)}\n")
-    trainer.run()
-    return run_dir
-
-
-CONTINUE_EPISODE_OFFSET = 4_000_000
-"""How far a continued run's training episode range starts beyond its source's (`env_first_episode`):
-4 million episodes is about 1.7 billion environment steps, beyond any run's reach, and keeps the
-episode ids inside what the MCAP recorder can encode (benchmark.recording.MAX_EPISODE_ID). The two
-runs continued before the offset was lowered to this value (see git log) used 2**40."""
-
-
-#: TrainConfig fields a continued run cannot change: the problem and the network.
-CONTINUE_FIXED = ("variant", "penalty", "difficulty", "world", "global_cell", "local_size", "env_first_episode")
-
-
-def continue_from_policy(published_dir: str | Path, run_dir: str | Path, total_gradient_steps: int | None = None,
-                         progress: bool | None = None, device: str | None = None, threads: int | None = None,
-                         argv=None, overrides: dict | None = None) -> Path:
-    """Continue a published run (`publish_run`'s folder: agent.pt + its run record) into a new run folder,
-    when its training checkpoint and replay buffer are gone. Inexact by construction:
-
-    restored: the online weights (from the export's dtype, e.g. bf16, to fp32), the counters
-    (gradient steps, env steps, transitions, episodes), the wall-clock, metrics.csv / eval.csv up to
-    the export's gradient step, the config. Not restored: the Adam moments (restart at zero), the
-    target network (set equal to the online one), the replay buffer (refilled by the behaviour policy
-    to the prefill level, no gradient steps meanwhile), the RNG states and the episodes under way
-    (the environments start fresh episodes from an episode range no run reaches: env_first_episode +=
-    CONTINUE_EPISODE_OFFSET, so no map of the earlier training is replayed). config.json's "resumes" records all of this.
-    The new folder is an ordinary run folder: `--resume` and `publish` work on it.
-
-    overrides: recipe fields to change for the continuation (e.g. a temperature schedule); the fields
-    that define the problem or the network (`CONTINUE_FIXED`) cannot change.
-    """
-    from agents.checkpoint import POLICY_FORMAT, file_sha256
-
-    src, run_dir = Path(published_dir), Path(run_dir)
-    agent = src / "agent.pt"
-    if not agent.is_file():
-        raise CheckpointError(f"continue_from={str(src)!r} has no agent.pt (a folder written by publish_run)")
-    refuse_existing_run(run_dir)
-    body = load_checkpoint(agent, POLICY_FORMAT)
-    cfg = config_from_dict(body["config"])
-    fixed = sorted(set(overrides or {}) & set(CONTINUE_FIXED))
-    if fixed:
-        raise ValueError(f"a continued run keeps its problem and network: {', '.join(fixed)} cannot be changed "
-                         f"(fixed: {', '.join(CONTINUE_FIXED)})")
-    changes = {**(overrides or {}), **_run_changes(total_gradient_steps, device, threads)}
-    changes["env_first_episode"] = cfg.env_first_episode + CONTINUE_EPISODE_OFFSET
-    cfg = replace(cfg, **changes)
-    c = body["counters"]
-    step = int(c["grad_steps"])
-    if step >= cfg.total_gradient_steps:
-        raise ValueError(f"the export is at gradient step {step}, already at total_gradient_steps="
-                         f"{cfg.total_gradient_steps}; pass a larger --steps")
-
-    with _removed_unless_checkpointed(run_dir):
-        trainer = Trainer(cfg, run_dir, progress)
-        check_same_network(network_info(trainer.online), body["network"], agent)
-        weights = {k: v.to(torch.float32) for k, v in body["online"].items()}
-        trainer.online.load_state_dict(weights)
-        trainer.target.load_state_dict(trainer.online.state_dict())
-        trainer.grad_steps, trainer.env_steps = step, int(c["env_steps"])
-        trainer.transitions, trainer.episodes = int(c["transitions"]), int(c["episodes"])
-        trainer.last_log = trainer.last_ckpt = trainer.last_eval = step
-        # fresh, distinct random streams (the recorded ones are not in an export); the environments
-        # already start at cfg.env_first_episode
-        trainer.policy_rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 1, step]))
-        trainer.buffer.rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 2, step]))
-        torch.manual_seed(cfg.seed + step)
-
-        run_dir.mkdir(parents=True, exist_ok=True)
-        (run_dir / "checkpoints").mkdir(exist_ok=True)
-        for name in ("metrics.csv", "eval.csv"):
-            if (src / name).is_file():
-                shutil.copyfile(src / name, run_dir / name)
-                _truncate_csv(run_dir / name, step)
-        rows = _read_rows(run_dir / "metrics.csv")  # truncated to `step` above
-        trainer.elapsed = float(rows[-1]["wall_s"]) if rows else 0.0
-        if (src / "git.json").is_file():
-            shutil.copyfile(src / "git.json", run_dir / "git.json")  # the commit the run started from
-        prev = []
-        if (src / "run.json").is_file():
-            prev = json.loads((src / "run.json").read_text()).get("resumes", [])
-        prev.append({"from_policy_export": str(agent), "export_sha256": file_sha256(agent), "grad_step": step,
-                     "weights_dtype": body.get("weights_dtype"), "source_checkpoint": body.get("source_checkpoint"),
-                     "at": _dt.datetime.now().isoformat(timespec="seconds"), "changes": changes, "git": git_info(),
-                     "replay_restored": False, "optimizer_restored": False, "target_restored": False,
-                     "rng_restored": False, "environments": f"fresh episodes from env_first_episode {cfg.env_first_episode}"})
-        RunFolder(run_dir).write_config(cfg, trainer, prev)
-        with open(run_dir / "command.txt", "w") as f:
-            if (src / "command.txt").is_file():
-                f.write((src / "command.txt").read_text())
-            f.write(f"# continued at gradient step {step} from the policy export {agent} (optimizer, target, "
-                    f"replay and RNG states not restored):\n{_command_line(argv)}\n")
-        trainer.run()
-    return run_dir
-
-
-def _read_rows(path: Path) -> list[dict]:
-    if not path.is_file():
-        return []
-    with open(path, newline="") as f:
-        return list(csv.DictReader(f))
+def load_env_state(env: VectorEnv, d: dict) -> None:
+    env.load_state_dict({"next": d["next"].numpy(), "stale": d["stale"].numpy(),
+                         "state": _state_from_tensors(d["state"]), "ahead": _state_from_tensors(d["ahead"])})

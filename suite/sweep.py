@@ -1,7 +1,7 @@
 """`python -m benchmark sweep`: train and evaluate a grid of configurations, on one machine or on Ray.
 
 A sweep is the cartesian product variants x penalties x difficulties x seeds (each a *cell*), trained
-with one preset (agents.trainer), each trained policy evaluated with the harness (benchmark.evaluate)
+with one preset (agents.run.train), each trained policy evaluated with the harness (benchmark.evaluate)
 on the world, penalty and difficulty it was trained on, and everything gathered into one tidy CSV and
 the markdown tables of the reproduction targets (mean and 95 % Student-t interval across seeds).
 
@@ -18,7 +18,7 @@ Layout of a sweep folder (``--out``)::
 
 Resumability: a cell whose ``evaluation.csv`` exists is done and never touched again; a run folder
 with ``policy.pt`` is trained; one with checkpoints but no ``policy.pt`` is resumed from its newest
-checkpoint (exact for a given seed, see agents.trainer); anything else is trained from scratch. A cell
+checkpoint (exact for a given seed, see agents.run); anything else is trained from scratch. A cell
 that raises is recorded as failed (error and traceback in its record) and the others go on; a rerun
 of the same command retries it. Both backends call the same `run_cell`, so they write the same
 files for the same seeds.
@@ -409,7 +409,7 @@ def _train_cell(cell: dict, run_dir: Path) -> tuple[str, int]:
     """Train, resume or skip; returns (what was done, gradient steps of the final policy)."""
     import torch
 
-    from agents import trainer
+    from agents import run
     from agents.checkpoint import checkpoint_paths
     from agents.config import config_from_dict
 
@@ -419,7 +419,7 @@ def _train_cell(cell: dict, run_dir: Path) -> tuple[str, int]:
         action = "training skipped (policy.pt exists)"
     elif checkpoint_paths(run_dir):
         step = checkpoint_paths(run_dir)[-1][0]
-        trainer.resume(run_dir, progress=False, device=cfg.device, threads=cfg.threads)
+        run.resume(run_dir, progress=False, device=cfg.device, threads=cfg.threads)
         action = f"resumed from gradient step {step}"
     else:
         # A run killed before its first checkpoint holds nothing to resume: start it again (the
@@ -427,7 +427,7 @@ def _train_cell(cell: dict, run_dir: Path) -> tuple[str, int]:
         for p in run_dir.iterdir():
             if p.name != "sweep.log":
                 shutil.rmtree(p) if p.is_dir() else p.unlink()
-        trainer.train(cfg, run_dir, progress=False, keep=("sweep.log",))
+        run.train(cfg, run_dir, progress=False, keep=("sweep.log",))
         action = "trained"
     paths = checkpoint_paths(run_dir)
     return action, (paths[-1][0] if paths else 0)
@@ -453,7 +453,7 @@ def _evaluate_cell(cell: dict, run_dir: Path, gradient_steps: int):
 
 def _commit() -> str | None:
     try:
-        from agents.trainer import git_info
+        from agents.run_folder import git_info
         return git_info(ROOT).get("commit")
     except Exception:  # git missing on a worker node
         return None
@@ -1066,7 +1066,7 @@ def _sweep_lock(out: Path):
 
 
 def _write_sweep_json(plan: dict, argv, invocation: str) -> None:
-    from agents.trainer import git_info
+    from agents.run_folder import git_info
 
     out = plan["out"]
     command = shlex.join([sys.executable, "-m", "benchmark", "sweep", *argv])

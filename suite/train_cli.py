@@ -6,7 +6,7 @@ run from its newest checkpoint (then only ``--steps``, ``--device``, ``--threads
 may be given; a changed thread count or device may change the numerics, so the run is then no longer
 bit-identical to an uninterrupted one). ``--continue-from PUBLISHED_DIR --out RUN_DIR`` continues a
 published run whose training checkpoint is gone, from its policy export, inexactly
-(`agents.trainer.continue_from_policy`).
+(`agents.run.continue_from_policy`).
 """
 from __future__ import annotations
 
@@ -56,7 +56,7 @@ def build_train_parser() -> argparse.ArgumentParser:
     p.add_argument("--continue-from", default=None, metavar="PUBLISHED_DIR", dest="continue_from",
                    help="continue a published run (agent.pt + run record, e.g. results/checkpoints/table2/none) "
                         "into --out when its training checkpoint is gone; inexact: optimizer, target network, "
-                        "replay buffer and RNG states restart (see agents.trainer.continue_from_policy)")
+                        "replay buffer and RNG states restart (see agents.run.continue_from_policy)")
     p.add_argument("--steps", type=int, default=None, help="total gradient steps (overrides the preset)")
     p.add_argument("--threads", type=int, default=None,
                    help="torch CPU threads (overrides the preset; 1 is more robust on a busy shared machine)")
@@ -115,7 +115,7 @@ def main_train(argv=None) -> int:
     _check_train_args(parser, args)
     progress = False if args.no_progress else None
     from agents.checkpoint import CheckpointError
-    from agents.trainer import continue_from_policy, resume, train
+    from agents.run import continue_from_policy, resume, train
 
     if args.continue_from is not None:
         given = [g for g in _fixed_flags_given(args, ("preset", "variant", "penalty", "difficulty", "world",

@@ -84,7 +84,7 @@ def test_not_a_checkpoint_and_wrong_kind(ckpt, tmp_path):
 
 
 def test_resume_folder_without_checkpoint(tmp_path):
-    from agents.trainer import resume
+    from agents.run import resume
 
     (tmp_path / "run" / "checkpoints").mkdir(parents=True)
     with pytest.raises(CheckpointError, match="no checkpoint"):
@@ -128,7 +128,7 @@ def test_resume_without_replay_refills_the_buffer(tmp_path):
     """save_replay=False: the checkpoint has no replay file; a resumed run restores everything else,
     refills the buffer with the behaviour policy (no gradient steps meanwhile) and finishes."""
     from agents.checkpoint import checkpoint_paths
-    from agents.trainer import resume, train
+    from agents.run import resume, train
 
     cfg = make_config("smoke", world="tight", save_replay=False, buffer_size=400, batch_size=8,
                       total_gradient_steps=20, checkpoint_interval=10, log_interval=10, eval_episodes=0)
@@ -179,7 +179,7 @@ def test_bf16_export_acts_like_the_fp32_checkpoint_under_bf16_autocast(ckpt, tmp
 def test_publish_writes_the_export_and_the_run_record(tmp_path):
     """`publish`: agent.pt that loads as a policy, the run record files, the checkpoint list, the curve."""
     from agents.checkpoint import main, publish_run
-    from agents.trainer import train
+    from agents.run import train
 
     cfg = make_config("smoke", world="tight", buffer_size=400, batch_size=8, total_gradient_steps=4,
                       checkpoint_interval=2, log_interval=2, eval_episodes=0)

@@ -14,7 +14,7 @@ import torch
 from agents.config import make_config
 from agents.network import QNetwork
 from agents.policy import RTNPolicy
-from agents.trainer import train
+from agents.run import train
 from benchmark.evaluate import evaluate
 from benchmark.stats import bootstrap_mean_ci, wilson_ci
 

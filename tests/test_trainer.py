@@ -20,7 +20,8 @@ from torch import nn
 
 from agents.config import PRESETS, TrainConfig, make_config
 from agents.policy import sample_actions, softmax_policy
-from agents.trainer import (EVAL_COLUMNS, METRICS_COLUMNS, TIMING_COLUMNS, ddqn_target, soft_update_, td_loss)
+from agents.run_folder import EVAL_COLUMNS, METRICS_COLUMNS, TIMING_COLUMNS
+from agents.trainer import ddqn_target, soft_update_, td_loss
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE_ARGS = ["--preset", "smoke", "--world", "tight", "--no-progress"]
@@ -437,7 +438,8 @@ def test_continue_from_a_published_run_continues_its_counters_and_record(runs, t
     folder resumes like any run folder."""
     from agents.checkpoint import publish_run
     from agents.config import config_from_dict
-    from agents.trainer import CONTINUE_EPISODE_OFFSET, Trainer
+    from agents.run import CONTINUE_EPISODE_OFFSET
+    from agents.trainer import Trainer
 
     ref, _, _ = runs
     pub = tmp_path / "pub"
@@ -531,7 +533,8 @@ def test_train_refuses_a_non_empty_folder_and_leaves_nothing_half_made(tmp_path,
     checkpoint removes the folder it made (or empties the empty one it was given), so no folder is
     left that `--resume` could not start from."""
     from suite.train_cli import main_train
-    from agents.trainer import Trainer, train
+    from agents.run import train
+    from agents.trainer import Trainer
 
     busy = tmp_path / "busy"
     busy.mkdir()
@@ -560,7 +563,8 @@ def test_in_training_evaluation_runs_each_action_selection_on_the_validation_str
     """One eval.csv row per cfg.eval_action_selections entry; the harness's episodes are those the
     VectorEnv of the same stream plays; an eval.csv written before the column existed is migrated
     (its rows were greedy evaluations)."""
-    from agents.trainer import Trainer, _append_csv, evaluate
+    from agents.run_folder import _append_csv
+    from agents.trainer import Trainer, evaluate
     from benchmark.env import VectorEnv, observe
     from benchmark.env.metrics import episode_metrics
 

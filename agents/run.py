@@ -1,0 +1,194 @@
+"""Run management: train a run into a new run folder, resume a killed one, continue a published one.
+
+A run folder (`agents.run_folder.RunFolder`) holds config.json, command.txt, git.json, metrics.csv,
+eval.csv, checkpoints/ (ckpt_<grad step>.pt + the newest replay_<grad step>.pt) and, at the end,
+policy.pt (an inference-only export). The DDQN loop itself is `agents.trainer.Trainer`.
+
+Train (`train`): a new or empty folder only; a run that fails before its first checkpoint leaves no
+folder behind that `resume` could not start from.
+
+Resume (`resume`): the newest checkpoint restores the networks, the optimizer, every counter, every
+RNG (the behaviour policy's and the replay sampler's numpy Generators, torch's global generator),
+the environments mid-episode (their states and episode counters) and, when `save_replay` is on (the
+default), the replay buffer: the resumed run then continues exactly as the uninterrupted one would
+have (same minibatches, same actions, bit-identical parameters; tests/test_trainer.py checks it with a
+real SIGKILL). Exactness assumes the same machine type, torch build, device and thread count (the
+kernels' summation order depends on them). What differs: the wall-clock and rate columns of metrics.csv, and the metrics/eval rows written after
+the checkpoint by the killed process (they are dropped and re-written). Without the replay file the
+buffer restarts empty and is refilled by the behaviour policy (no gradient steps meanwhile) to the
+prefill level; from then on the run differs from an uninterrupted one.
+
+Continue (`continue_from_policy`): a published run whose training checkpoint is gone goes on from its
+policy export into a new run folder, inexactly (see the function).
+"""
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import json
+import shutil
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from agents.checkpoint import (POLICY_FORMAT, TRAIN_FORMAT, CheckpointError, check_same_network, checkpoint_paths,
+                               file_sha256, latest_checkpoint, load_checkpoint, network_info)
+from agents.config import TrainConfig, config_from_dict
+from agents.run_folder import default_run_dir, git_info, refuse_existing_run
+from agents.trainer import Trainer
+
+__all__ = ["train", "resume", "continue_from_policy", "CONTINUE_EPISODE_OFFSET", "CONTINUE_FIXED"]
+
+
+def train(cfg: TrainConfig, run_dir: str | Path | None = None, progress: bool | None = None, argv=None,
+          keep=()) -> Path:
+    """Train from scratch into `run_dir` (default runs/<timestamp>_<variant>_<penalty>); returns the folder.
+    keep: names of files the caller already put in run_dir (they neither block nor get removed)."""
+    run_dir = Path(run_dir) if run_dir is not None else default_run_dir(cfg)
+    refuse_existing_run(run_dir, keep)
+    with _removed_unless_checkpointed(run_dir, keep):
+        trainer = Trainer(cfg, run_dir, progress)
+        trainer.folder.create(cfg, trainer, argv, keep)
+        trainer.run()
+    return run_dir
+
+
+@contextlib.contextmanager
+def _removed_unless_checkpointed(run_dir: Path, keep=()):
+    """A run that fails (or is interrupted) before its first checkpoint leaves no folder that
+    `--resume` could not start from: the new `run_dir` is removed again, an existing one emptied
+    (but for the files named in `keep`)."""
+    existed = run_dir.exists()
+    try:
+        yield
+    except BaseException:
+        if run_dir.is_dir() and not checkpoint_paths(run_dir):
+            if not existed:
+                shutil.rmtree(run_dir)
+            else:
+                for p in run_dir.iterdir():
+                    if p.name not in keep:
+                        shutil.rmtree(p) if p.is_dir() else p.unlink()
+        raise
+
+
+def resume(run_dir: str | Path, total_gradient_steps: int | None = None, progress: bool | None = None,
+           device: str | None = None, threads: int | None = None, argv=None) -> Path:
+    """Continue a (killed) run from its newest checkpoint; `total_gradient_steps` may extend it."""
+    run_dir = Path(run_dir)
+    path = latest_checkpoint(run_dir)
+    body = load_checkpoint(path, TRAIN_FORMAT)
+    cfg = config_from_dict(body["config"])
+    changes = _run_changes(total_gradient_steps, device, threads)
+    cfg = replace(cfg, **changes)
+    for stale in (run_dir / "checkpoints").glob(".*.tmp"):  # a write the killed process did not finish
+        stale.unlink(missing_ok=True)
+    trainer = Trainer(cfg, run_dir, progress)
+    trainer.load_body(body, path, load_replay=cfg.save_replay)
+    step = trainer.grad_steps
+    folder = trainer.folder
+    folder.truncate_logs(step)
+    prev = folder.resumes()
+    prev.append({"from_checkpoint": path.name, "grad_step": step, "at": _dt.datetime.now().isoformat(timespec="seconds"),
+                 "changes": changes, "git": git_info(), "replay_restored": bool(getattr(trainer, "replay_restored", False))})
+    folder.write_config(cfg, trainer, prev)
+    folder.add_command(f"resumed at gradient step {step} from {path.name}", argv)
+    trainer.run()
+    return run_dir
+
+
+CONTINUE_EPISODE_OFFSET = 4_000_000
+"""How far a continued run's training episode range starts beyond its source's (`env_first_episode`):
+4 million episodes is about 1.7 billion environment steps, beyond any run's reach, and keeps the
+episode ids inside what the MCAP recorder can encode (benchmark.recording.MAX_EPISODE_ID). The two
+runs continued before the offset was lowered to this value (see git log) used 2**40."""
+
+
+#: TrainConfig fields a continued run cannot change: the problem and the network.
+CONTINUE_FIXED = ("variant", "penalty", "difficulty", "world", "global_cell", "local_size", "env_first_episode")
+
+
+def continue_from_policy(published_dir: str | Path, run_dir: str | Path, total_gradient_steps: int | None = None,
+                         progress: bool | None = None, device: str | None = None, threads: int | None = None,
+                         argv=None, overrides: dict | None = None) -> Path:
+    """Continue a published run (`publish_run`'s folder: agent.pt + its run record) into a new run folder,
+    when its training checkpoint and replay buffer are gone. Inexact by construction:
+
+    restored: the online weights (from the export's dtype, e.g. bf16, to fp32), the counters
+    (gradient steps, env steps, transitions, episodes), the wall-clock, metrics.csv / eval.csv up to
+    the export's gradient step, the config. Not restored: the Adam moments (restart at zero), the
+    target network (set equal to the online one), the replay buffer (refilled by the behaviour policy
+    to the prefill level, no gradient steps meanwhile), the RNG states and the episodes under way
+    (the environments start fresh episodes from an episode range no run reaches: env_first_episode +=
+    CONTINUE_EPISODE_OFFSET, so no map of the earlier training is replayed). config.json's "resumes" records all of this.
+    The new folder is an ordinary run folder: `--resume` and `publish` work on it.
+
+    overrides: recipe fields to change for the continuation (e.g. a temperature schedule); the fields
+    that define the problem or the network (`CONTINUE_FIXED`) cannot change.
+    """
+    src, run_dir = Path(published_dir), Path(run_dir)
+    agent = src / "agent.pt"
+    if not agent.is_file():
+        raise CheckpointError(f"continue_from={str(src)!r} has no agent.pt (a folder written by publish_run)")
+    refuse_existing_run(run_dir)
+    body = load_checkpoint(agent, POLICY_FORMAT)
+    cfg = config_from_dict(body["config"])
+    fixed = sorted(set(overrides or {}) & set(CONTINUE_FIXED))
+    if fixed:
+        raise ValueError(f"a continued run keeps its problem and network: {', '.join(fixed)} cannot be changed "
+                         f"(fixed: {', '.join(CONTINUE_FIXED)})")
+    changes = {**(overrides or {}), **_run_changes(total_gradient_steps, device, threads)}
+    changes["env_first_episode"] = cfg.env_first_episode + CONTINUE_EPISODE_OFFSET
+    cfg = replace(cfg, **changes)
+    c = body["counters"]
+    step = int(c["grad_steps"])
+    if step >= cfg.total_gradient_steps:
+        raise ValueError(f"the export is at gradient step {step}, already at total_gradient_steps="
+                         f"{cfg.total_gradient_steps}; pass a larger --steps")
+
+    with _removed_unless_checkpointed(run_dir):
+        trainer = Trainer(cfg, run_dir, progress)
+        check_same_network(network_info(trainer.online), body["network"], agent)
+        weights = {k: v.to(torch.float32) for k, v in body["online"].items()}
+        trainer.online.load_state_dict(weights)
+        trainer.target.load_state_dict(trainer.online.state_dict())
+        trainer.grad_steps, trainer.env_steps = step, int(c["env_steps"])
+        trainer.transitions, trainer.episodes = int(c["transitions"]), int(c["episodes"])
+        trainer.last_log = trainer.last_ckpt = trainer.last_eval = step
+        # fresh, distinct random streams (the recorded ones are not in an export); the environments
+        # already start at cfg.env_first_episode
+        trainer.policy_rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 1, step]))
+        trainer.buffer.rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 2, step]))
+        torch.manual_seed(cfg.seed + step)
+
+        folder = trainer.folder
+        folder.start_from(src, step)  # metrics.csv / eval.csv up to `step`, git.json, command.txt
+        rows = folder.metrics_rows()
+        trainer.elapsed = float(rows[-1]["wall_s"]) if rows else 0.0
+        prev = []
+        if (src / "run.json").is_file():
+            prev = json.loads((src / "run.json").read_text()).get("resumes", [])
+        prev.append({"from_policy_export": str(agent), "export_sha256": file_sha256(agent), "grad_step": step,
+                     "weights_dtype": body.get("weights_dtype"), "source_checkpoint": body.get("source_checkpoint"),
+                     "at": _dt.datetime.now().isoformat(timespec="seconds"), "changes": changes, "git": git_info(),
+                     "replay_restored": False, "optimizer_restored": False, "target_restored": False,
+                     "rng_restored": False, "environments": f"fresh episodes from env_first_episode {cfg.env_first_episode}"})
+        folder.write_config(cfg, trainer, prev)
+        folder.add_command(f"continued at gradient step {step} from the policy export {agent} (optimizer, target, "
+                           "replay and RNG states not restored)", argv)
+        trainer.run()
+    return run_dir
+
+
+def _run_changes(total_gradient_steps: int | None, device: str | None, threads: int | None) -> dict:
+    """The TrainConfig fields a resumed or continued run may change (those given)."""
+    changes = {}
+    if total_gradient_steps is not None:
+        changes["total_gradient_steps"] = int(total_gradient_steps)
+    if device is not None:
+        changes["device"] = device
+    if threads is not None:
+        changes["threads"] = int(threads)
+    return changes
