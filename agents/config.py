@@ -25,7 +25,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, fields, replace
 
 from agents.processing import validate_variant
-from benchmark.env.config import PENALTIES, WORLD_PRESETS, check_choice, check_difficulty
+from benchmark.env.config import DEFAULT_DIFFICULTY, DEFAULT_PENALTY, DEFAULT_WORLD, PENALTIES, WORLD_PRESETS, check_choice, check_difficulty
 from benchmark.policy import ActionSelection
 
 __all__ = ["TrainConfig", "PRESETS", "PRECISIONS", "COMPILE_MODES", "make_config", "config_from_dict", "parse_field",
@@ -46,11 +46,11 @@ class TrainConfig:
     """Name of the preset this config was built from (recorded in every run folder and checkpoint)."""
     variant: str = "global_local+centering"
     """Map-processing variant of Table 2 (agents.processing.VARIANTS); the default is RTN-Explorer."""
-    penalty: str = "shortest_path"
+    penalty: str = DEFAULT_PENALTY
     """Landing-failure penalty of Fig. 4 (benchmark.env.PENALTIES); shortest_path is the paper's."""
-    difficulty: tuple[int, int] = (1, 1)
+    difficulty: tuple[int, int] = DEFAULT_DIFFICULTY
     """Map-generator difficulty [d_m, d_t], entries in {1, 2} (docs/spec.md §2; Fig. 5 sweeps it)."""
-    world: str = "paper"
+    world: str = DEFAULT_WORLD
     """World preset (benchmark.env.WORLD_PRESETS). UAV count uniform in [2, 6] and energy uniform in
     [400, 450] per episode come from the world (VectorEnv with num_uavs=None) [paper]."""
 

@@ -11,16 +11,17 @@ from dataclasses import replace
 
 import numpy as np
 
+from benchmark.env.config import DEFAULT_DIFFICULTY
+from benchmark.env.core import reset, step
+from benchmark.env.maps import sample_episodes
+from benchmark.env.observation import observe
+
 __all__ = ["landing_probe"]
 
 
 def landing_probe(policy, config, *, episodes: int = 16, uavs: int = 3, times=(0, 50, 150, 250, 350), seed: int = 0,
-                  difficulty=(1, 1)) -> list[dict]:
+                  difficulty=DEFAULT_DIFFICULTY) -> list[dict]:
     """Rows {t, probed, land_gap, best_other} (means over the probed episodes; NaN when none probed)."""
-    from benchmark.env.core import reset, step
-    from benchmark.env.maps import sample_episodes
-    from benchmark.env.observation import observe
-
     times = sorted(int(t) for t in times)
     if not times or times[0] < 0:
         raise ValueError(f"times={times}: give steps >= 0")

@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 
 from .env import WorldConfig, episode_metrics, observe, reset, sample_episodes, step, world_preset
-from .env.config import check_difficulty
+from .env.config import DEFAULT_DIFFICULTY, DEFAULT_PENALTY, DEFAULT_WORLD, check_difficulty
 from .flags import check_uavs
 from .policy import Policy
 from .stats import bootstrap_mean_ci, wilson_ci
@@ -123,8 +123,8 @@ def _check_uavs(uavs, max_uavs: int) -> tuple[int, ...]:
     return counts
 
 
-def evaluate(policy: Policy, *, uavs=(2, 3, 4, 5, 6), episodes: int = 100, seed: int = 0, difficulty=(1, 1),
-             world="paper", penalty: str = "shortest_path", batch_size: int = 256, recorder=None,
+def evaluate(policy: Policy, *, uavs=(2, 3, 4, 5, 6), episodes: int = 100, seed: int = 0, difficulty=DEFAULT_DIFFICULTY,
+             world=DEFAULT_WORLD, penalty: str = DEFAULT_PENALTY, batch_size: int = 256, recorder=None,
              progress: bool = True) -> pd.DataFrame:
     """Per-episode results (COLUMNS) of `policy` on episodes 0..episodes-1 of stream `seed`, per UAV count.
 

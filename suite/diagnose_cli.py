@@ -19,6 +19,7 @@ import json
 import sys
 
 from agents.diagnose import landing_probe
+from benchmark.env.config import DEFAULT_DIFFICULTY, DEFAULT_PENALTY, DEFAULT_WORLD
 
 __all__ = ["main_diagnose"]
 
@@ -65,9 +66,9 @@ def main_diagnose(argv=None) -> int:
             print(f"error: {err}", file=sys.stderr)
             return 2
         cfg = policy.config
-        config = world_preset(cfg.get("world", "paper"), cfg.get("penalty", "shortest_path"))
+        config = world_preset(cfg.get("world", DEFAULT_WORLD), cfg.get("penalty", DEFAULT_PENALTY))
         rows = landing_probe(policy, config, episodes=args.episodes, uavs=args.uavs, times=args.times, seed=args.seed,
-                             difficulty=tuple(cfg.get("difficulty", (1, 1))))
+                             difficulty=tuple(cfg.get("difficulty", DEFAULT_DIFFICULTY)))
         info = {"checkpoint": path, "gradient_steps": policy.meta.get("gradient_steps")}
         if args.json:
             for r in rows:

@@ -10,7 +10,7 @@ import os
 from pathlib import Path
 
 from benchmark.env import PENALTIES, WORLD_PRESETS, world_preset
-from benchmark.env.config import check_difficulty
+from benchmark.env.config import DEFAULT_PENALTY, DEFAULT_WORLD, check_difficulty
 from benchmark.evaluate import evaluate, format_summary, summarize
 from benchmark.flags import DEVICES, check_at_least, check_device, check_uavs
 
@@ -30,8 +30,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="episode stream seed (>= 0)")
     p.add_argument("--difficulty", type=int, nargs=2, default=[1, 1], metavar=("D_M", "D_T"),
                    help="difficulty vector, entries in {1, 2}")
-    p.add_argument("--penalty", default="shortest_path", help=f"landing-failure penalty: {', '.join(PENALTIES)}")
-    p.add_argument("--world", default="paper", help=f"world preset: {', '.join(WORLD_PRESETS)}")
+    p.add_argument("--penalty", default=DEFAULT_PENALTY, help=f"landing-failure penalty: {', '.join(PENALTIES)}")
+    p.add_argument("--world", default=DEFAULT_WORLD, help=f"world preset: {', '.join(WORLD_PRESETS)}")
     p.add_argument("--device", default="auto", help=f"torch device for learned policies: {', '.join(DEVICES)}")
     p.add_argument("--batch-size", type=int, default=256, help="episodes run together (> 0)")
     p.add_argument("--out", default=None, help="per-episode CSV path (a <stem>_summary.csv is written beside it)")

@@ -13,7 +13,7 @@ from pathlib import Path
 import pandas as pd
 
 from benchmark import failures
-from benchmark.env.config import PENALTIES, WORLD_PRESETS, check_difficulty, world_preset
+from benchmark.env.config import DEFAULT_PENALTY, DEFAULT_WORLD, PENALTIES, WORLD_PRESETS, check_difficulty, world_preset
 from benchmark.failures import LOOP_CELLS, LOOP_STEPS, analyse, draw, failure_table
 
 from .registry import POLICY_NAMES, make_policy
@@ -34,8 +34,8 @@ def main_failures(argv=None) -> int:
     p.add_argument("--seed", type=int, default=2_000_000,
                    help="episode stream (default 2,000,000: the validation stream, not the tables' seed 0)")
     p.add_argument("--difficulty", type=int, nargs=2, default=[1, 1])
-    p.add_argument("--penalty", default="shortest_path", help=f"{', '.join(PENALTIES)}")
-    p.add_argument("--world", default="paper", help=f"{', '.join(WORLD_PRESETS)}")
+    p.add_argument("--penalty", default=DEFAULT_PENALTY, help=f"{', '.join(PENALTIES)}")
+    p.add_argument("--world", default=DEFAULT_WORLD, help=f"{', '.join(WORLD_PRESETS)}")
     p.add_argument("--out", default=None, help="folder for crashes.csv, table.csv, table.md and failures.png")
     p.add_argument("--force", action="store_true", help="overwrite files in --out")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")

@@ -10,6 +10,12 @@ import numpy as np
 
 PENALTIES = ("shortest_path", "euclidean", "manhattan", "constant")
 DIFFICULTY_LEVELS = (1, 2)
+DEFAULT_PENALTY = "shortest_path"
+"""The landing-failure penalty of the paper's headline agent (its "minimum distance", Eq. 16)."""
+DEFAULT_DIFFICULTY = (1, 1)
+"""(obstacle level, landing-zone level) of the paper's Table 2 and Fig. 3-4 (docs/spec.md §2)."""
+DEFAULT_WORLD = "paper"
+"""The world preset of the paper (`WORLD_PRESETS`)."""
 
 
 def check_choice(name: str, value, allowed) -> None:
@@ -41,7 +47,7 @@ class RewardConfig:
     """beta_s: added when the safety controller replaces the proposed action [ancestor]."""
     energy_penalty: float = -0.2
     """epsilon: added on every step the UAV is active [ancestor]."""
-    penalty: str = "shortest_path"
+    penalty: str = DEFAULT_PENALTY
     """Landing-failure penalty variant (Fig. 4): one of PENALTIES."""
     distance_multiplier: float = 0.2
     """lambda of Eq. 16 (paper, Table 1): penalty = -lambda * distance for the distance variants."""

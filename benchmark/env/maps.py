@@ -11,7 +11,7 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from .config import GeneratorConfig, WorldConfig, check_difficulty
+from .config import DEFAULT_DIFFICULTY, GeneratorConfig, WorldConfig, check_difficulty
 
 
 def _as_bool_map(name: str, value) -> np.ndarray:
@@ -132,7 +132,7 @@ class Scenario:
         return float(xs.mean()), float(ys.mean())
 
 
-def generate_maps(seeds, difficulty=(1, 1), size: int = 32,
+def generate_maps(seeds, difficulty=DEFAULT_DIFFICULTY, size: int = 32,
                   config: GeneratorConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
     """docs/spec.md §2 for a batch of seeds; map k is a pure function of (seeds[k], difficulty, size).
 
@@ -179,7 +179,7 @@ def generate_maps(seeds, difficulty=(1, 1), size: int = 32,
     return obstacles & ~landing, landing
 
 
-def generate_map(seed: int, difficulty=(1, 1), size: int = 32,
+def generate_map(seed: int, difficulty=DEFAULT_DIFFICULTY, size: int = 32,
                  config: GeneratorConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
     """docs/spec.md §2: (obstacles [M, M] bool, landing_zone [M, M] bool) as a pure function of (seed, difficulty, size)."""
     obstacles, landing = generate_maps([seed], difficulty, size, config)
@@ -289,7 +289,7 @@ class Episodes:
                         tuple(map(tuple, self.starts[i, :n].tolist())), tuple(self.energies[i, :n].tolist()))
 
 
-def sample_episodes(seed: int, indices, config: WorldConfig | None = None, difficulty=(1, 1),
+def sample_episodes(seed: int, indices, config: WorldConfig | None = None, difficulty=DEFAULT_DIFFICULTY,
                     num_uavs: int | None = None) -> Episodes:
     """Episodes `indices` of the seeded stream `seed`: generated maps, team sizes, starts and energies.
 
@@ -331,7 +331,7 @@ def sample_episodes(seed: int, indices, config: WorldConfig | None = None, diffi
                     num_uavs=team, ids=indices.copy())
 
 
-def sample_scenario(seed: int, index: int, config: WorldConfig | None = None, difficulty=(1, 1),
+def sample_scenario(seed: int, index: int, config: WorldConfig | None = None, difficulty=DEFAULT_DIFFICULTY,
                     num_uavs: int | None = None) -> Scenario:
     """Episode `index` of the seeded stream `seed` as a validated `Scenario` (see `sample_episodes`)."""
     return sample_episodes(seed, [index], config, difficulty, num_uavs).scenario(0)

@@ -25,7 +25,7 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from .config import PENALTIES, WORLD_PRESETS, WorldConfig, check_choice, check_difficulty, world_preset
+from .config import DEFAULT_DIFFICULTY, DEFAULT_WORLD, PENALTIES, WORLD_PRESETS, WorldConfig, check_choice, check_difficulty, world_preset
 from .core import reset as core_reset
 from .core import step as core_step
 from .maps import Episodes, Scenario, sample_episodes
@@ -70,8 +70,8 @@ class UAVExplorationEnv(ParallelEnv):
 
     metadata = {"name": "uav_exploration_v0", "render_modes": ["rgb_array"], "is_parallelizable": True}
 
-    def __init__(self, num_uavs: int | None = None, seed: int = 0, difficulty=(1, 1), penalty: str | None = None,
-                 scenario: Scenario | None = None, world: str = "paper", config: WorldConfig | None = None,
+    def __init__(self, num_uavs: int | None = None, seed: int = 0, difficulty=DEFAULT_DIFFICULTY, penalty: str | None = None,
+                 scenario: Scenario | None = None, world: str = DEFAULT_WORLD, config: WorldConfig | None = None,
                  render_mode: str | None = None):
         check_choice("world", world, tuple(WORLD_PRESETS))
         if penalty is not None:

@@ -12,7 +12,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from .config import WorldConfig, check_difficulty
+from .config import DEFAULT_DIFFICULTY, WorldConfig, check_difficulty
 from .core import StepResult, reset, step
 from .maps import sample_episodes
 from .metrics import episode_metrics
@@ -38,7 +38,7 @@ class VectorEnv:
     first_episode/stride. num_uavs=None draws each episode's team size from config.uav_range.
     """
 
-    def __init__(self, num_envs: int, config: WorldConfig | None = None, seed: int = 0, difficulty=(1, 1),
+    def __init__(self, num_envs: int, config: WorldConfig | None = None, seed: int = 0, difficulty=DEFAULT_DIFFICULTY,
                  num_uavs: int | None = None, first_episode: int = 0, stride: int | None = None,
                  auto_reset: bool = True):
         if int(num_envs) < 1:
