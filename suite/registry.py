@@ -4,7 +4,7 @@ from __future__ import annotations
 from benchmark.env import WorldConfig
 from benchmark.policy import ActionSelection, Policy
 
-POLICY_NAMES = ("rtn", "half_energy_return", "frontier", "random")
+POLICY_NAMES = ("rtn", "half_energy_return", "frontier", "random", "map_aware")
 """Names accepted by `make_policy` and `python -m benchmark evaluate --policy`."""
 
 
@@ -38,6 +38,9 @@ def make_policy(name: str, *, checkpoint=None, device: str = "auto", world_confi
     if name == "frontier":
         from baselines.frontier import FrontierPolicy
         return FrontierPolicy(world_config=world_config)
+    if name == "map_aware":  # reads the true map: an upper bound, not a competitor
+        from baselines.map_aware import MapAwarePolicy
+        return MapAwarePolicy(world_config=world_config)
     if name == "rtn":
         if checkpoint is None:
             raise ValueError("policy 'rtn' needs --checkpoint PATH (a trained RTN-Explorer checkpoint)")
@@ -47,8 +50,8 @@ def make_policy(name: str, *, checkpoint=None, device: str = "auto", world_confi
             raise ImportError(f"policy 'rtn' needs agents.policy.RTNPolicy, which cannot be imported: {err}") from err
         return RTNPolicy.from_checkpoint(checkpoint, device=device, action_selection=selection, seed=seed)
     # half_energy_return
-    if inner == "half_energy_return" or inner not in POLICY_NAMES:
-        allowed = [n for n in POLICY_NAMES if n != "half_energy_return"]
+    if inner in ("half_energy_return", "map_aware") or inner not in POLICY_NAMES:
+        allowed = [n for n in POLICY_NAMES if n not in ("half_energy_return", "map_aware")]
         raise ValueError(f"inner={inner!r} is not valid; allowed values: {', '.join(allowed)}")
     from baselines.half_energy import HalfEnergyReturn
     return HalfEnergyReturn(inner=make_policy(inner, checkpoint=checkpoint, device=device, world_config=world_config,

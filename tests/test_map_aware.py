@@ -273,3 +273,13 @@ def test_config_is_validated_and_act_needs_begin():
     state = reset(sample_episodes(0, range(2), config, num_uavs=2), config)
     with pytest.raises(RuntimeError, match="begin"):
         MapAwarePolicy().act(state, None)
+
+
+def test_the_registry_builds_it_and_refuses_it_as_an_inner_policy():
+    from benchmark.env import world_preset
+    from suite.registry import make_policy
+
+    p = make_policy("map_aware", world_config=world_preset("tight"))
+    assert p.name == "map_aware"
+    with pytest.raises(ValueError, match="inner='map_aware' is not valid"):
+        make_policy("half_energy_return", inner="map_aware")
