@@ -71,6 +71,15 @@ class TrainConfig:
     """Soft target update after every gradient step: target <- (1-tau) target + tau online [paper]."""
     lr: float = 3e-5
     """Adam learning rate [ancestor]."""
+    lr_final: float = 0.0
+    """0: the learning rate stays `lr` all run [ancestor]. > 0: it falls geometrically from `lr` to this
+    value over gradient steps [lr_decay_start, lr_decay_start + lr_decay_steps] and stays there, so the
+    late updates average out the minibatch noise in Q that a greedy policy turns into loops [choice;
+    `lr_at`]. Not with `compile` (a changing learning rate would recompile the step)."""
+    lr_decay_start: int = 0
+    """Gradient step at which the learning-rate schedule starts (a continued run's first step, say)."""
+    lr_decay_steps: int = 0
+    """Length of the learning-rate schedule in gradient steps (0 with lr_final > 0: a step change)."""
     amsgrad: bool = True
     """Adam with the AMSGrad variant [ancestor]."""
     adam_eps: float = 1e-7
@@ -217,16 +226,23 @@ class TrainConfig:
             raise ValueError("temperature_final, temperature_decay_start and temperature_decay_steps must be >= 0 "
                              f"(got {self.temperature_final}, {self.temperature_decay_start}, "
                              f"{self.temperature_decay_steps})")
+        if self.lr <= 0 or self.lr_final < 0 or self.lr_decay_start < 0 or self.lr_decay_steps < 0:
+            raise ValueError("lr must be > 0 and lr_final, lr_decay_start, lr_decay_steps >= 0 "
+                             f"(got {self.lr}, {self.lr_final}, {self.lr_decay_start}, {self.lr_decay_steps})")
+        if self.lr_final > 0 and self.compile:
+            raise ValueError(f"lr_final={self.lr_final} (a learning-rate schedule) cannot run with compile=true: "
+                             "the compiled step would recompile at every new rate; use compile=false")
         if self.eval_episodes < 0 or self.eval_interval < 0 or self.threads < 0:
             raise ValueError("eval_episodes, eval_interval and threads must be >= 0")
 
     def temperature_at(self, grad_step: int) -> float:
         """beta of the behaviour policy (Eq. 28) at gradient step `grad_step` (the schedule above)."""
-        if self.temperature_final <= 0 or grad_step <= self.temperature_decay_start:
-            return self.temperature
-        frac = 1.0 if self.temperature_decay_steps == 0 else min(
-            1.0, (grad_step - self.temperature_decay_start) / self.temperature_decay_steps)
-        return self.temperature * (self.temperature_final / self.temperature) ** frac
+        return _geometric(self.temperature, self.temperature_final, self.temperature_decay_start,
+                          self.temperature_decay_steps, grad_step)
+
+    def lr_at(self, grad_step: int) -> float:
+        """Adam learning rate for gradient step `grad_step` (0-based; the schedule above)."""
+        return _geometric(self.lr, self.lr_final, self.lr_decay_start, self.lr_decay_steps, grad_step)
 
     def to_dict(self) -> dict:
         """JSON-able dict of every field (difficulty as a list)."""
@@ -234,6 +250,14 @@ class TrainConfig:
         d["difficulty"] = list(self.difficulty)
         d["eval_action_selections"] = list(self.eval_action_selections)
         return d
+
+
+def _geometric(start: float, final: float, begin: int, length: int, step: int) -> float:
+    """start until `begin`, then geometric to `final` over `length` steps, then `final` (final <= 0: start)."""
+    if final <= 0 or step <= begin:
+        return start
+    frac = 1.0 if length == 0 else min(1.0, (step - begin) / length)
+    return start * (final / start) ** frac
 
 
 def config_from_dict(d: dict) -> TrainConfig:

@@ -286,6 +286,9 @@ class Trainer:
         return self.buffer.sample(self.cfg.batch_size, self.step_dtype, self.cfg.channels_last)
 
     def gradient_step(self) -> None:
+        if self.cfg.lr_final > 0:  # the learning-rate schedule (TrainConfig.lr_at); fused Adam reads it per step
+            for group in self.optimizer.param_groups:
+                group["lr"] = self.cfg.lr_at(self.grad_steps)
         b = self.sample_batch()
         loss, q = self._step(b, self.cfg.gamma if b.discount is None else b.discount, self.cfg.tau)
         self._acc += torch.stack([loss.double(), q.double(), self._one])  # no host sync per step

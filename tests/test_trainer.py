@@ -194,6 +194,32 @@ def test_temperature_schedule_falls_geometrically_between_its_steps():
         replace(c, temperature_final=-1.0)
 
 
+def test_learning_rate_schedule_falls_geometrically_and_reaches_adam():
+    """lr(t): constant by default; 1e-4 -> 1e-6 over steps 10..30 gives 1e-4 up to 10, 1e-5 halfway (20),
+    1e-6 from 30 on; the trainer's Adam takes lr(t) before gradient step t; negative values and a
+    schedule under compile are refused, naming the field."""
+    from agents.trainer import Trainer
+
+    assert PRESETS["cpu"].lr_at(10**7) == PRESETS["cpu"].lr
+    c = replace(PRESETS["paper"], lr=1e-4, lr_final=1e-6, lr_decay_start=10, lr_decay_steps=20)
+    for t, want in ((0, 1e-4), (10, 1e-4), (20, 1e-5), (30, 1e-6), (10**6, 1e-6)):
+        assert c.lr_at(t) == pytest.approx(want, rel=1e-12), t
+    with pytest.raises(ValueError, match="lr_final"):
+        replace(c, lr_final=-1.0)
+    with pytest.raises(ValueError, match="compile"):
+        replace(c, compile=True)
+    cfg = make_config("smoke", world="tight", buffer_size=400, batch_size=16, lr=1e-3, lr_final=1e-5,
+                      lr_decay_start=0, lr_decay_steps=2)
+    t = Trainer(cfg, None, progress=False)
+    while len(t.buffer) < t.prefill_target:
+        t.collect_step(random_actions=True)
+    seen = []
+    for _ in range(3):
+        t.gradient_step()
+        seen.append(t.optimizer.param_groups[0]["lr"])
+    assert seen == pytest.approx([1e-3, 1e-4, 1e-5], rel=1e-12)
+
+
 def test_presets_take_orthogonal_options_and_reject_unknown_names():
     for name in PRESETS:
         c = make_config(name, variant="centering", penalty="manhattan", difficulty=(2, 1), world="tight")
