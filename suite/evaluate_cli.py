@@ -14,14 +14,16 @@ from benchmark.env.config import DEFAULT_PENALTY, DEFAULT_WORLD, check_difficult
 from benchmark.evaluate import evaluate, format_summary, summarize
 from benchmark.flags import DEVICES, check_at_least, check_device, check_uavs
 
-from .registry import POLICY_NAMES, make_policy
+from .registry import INNER_NAMES, POLICY_NAMES, WRAPPERS, make_policy
 
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m benchmark evaluate", description=__doc__.splitlines()[0])
     p.add_argument("--policy", required=True, help=f"policy name: {', '.join(POLICY_NAMES)}")
-    p.add_argument("--checkpoint", default=None, help="checkpoint file (rtn, half_energy_return with inner rtn)")
-    p.add_argument("--inner", default=None, help="inner policy of half_energy_return (default rtn)")
+    p.add_argument("--checkpoint", default=None,
+                   help="checkpoint file (rtn; half_energy_return and return_shield with inner rtn)")
+    p.add_argument("--inner", default=None,
+                   help=f"inner policy of {' and '.join(WRAPPERS)} (default rtn): {', '.join(INNER_NAMES)}")
     p.add_argument("--action-selection", default=None, metavar="SEL",
                    help="how a learned policy picks actions from Q: greedy (default), softmax:BETA (Eq. 28; "
                         "softmax = softmax:0.1) or epsilon:EPS (epsilon = epsilon:0.05); seeded by --seed")
@@ -62,9 +64,9 @@ def main_evaluate(argv=None) -> int:
     # Validate everything before any work.
     _check_choice(parser, "--policy", args.policy, POLICY_NAMES)
     if args.inner is not None:
-        if args.policy != "half_energy_return":
-            parser.error(f"--inner is an option of --policy half_energy_return, not of {args.policy}")
-        _check_choice(parser, "--inner", args.inner, [n for n in POLICY_NAMES if n != "half_energy_return"])
+        if args.policy not in WRAPPERS:
+            parser.error(f"--inner is an option of --policy {' and '.join(WRAPPERS)}, not of {args.policy}")
+        _check_choice(parser, "--inner", args.inner, INNER_NAMES)
     inner = args.inner or "rtn"
     _check_choice(parser, "--penalty", args.penalty, PENALTIES)
     _check_choice(parser, "--world", args.world, tuple(WORLD_PRESETS))

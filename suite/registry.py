@@ -4,8 +4,14 @@ from __future__ import annotations
 from benchmark.env import WorldConfig
 from benchmark.policy import ActionSelection, Policy
 
-POLICY_NAMES = ("rtn", "half_energy_return", "frontier", "random", "map_aware")
+POLICY_NAMES = ("rtn", "half_energy_return", "frontier", "random", "map_aware", "return_shield")
 """Names accepted by `make_policy` and `python -m benchmark evaluate --policy`."""
+
+#: The policies that wrap an inner policy (`inner`): the paper's Fig. 3 baseline, and the hybrid of an
+#: inner explorer with the frontier's return rule (its own row, never RTN-Explorer).
+WRAPPERS = ("half_energy_return", "return_shield")
+#: Names an inner policy may take: not a wrapper, and not the map-aware bound (it reads the true map).
+INNER_NAMES = tuple(n for n in POLICY_NAMES if n not in WRAPPERS + ("map_aware",))
 
 
 #: The policies that learn Q-values and so take a checkpoint and an action selection.
@@ -19,17 +25,18 @@ def make_policy(name: str, *, checkpoint=None, device: str = "auto", world_confi
     checkpoint: required by `rtn` and by `half_energy_return` with the `rtn` inner policy.
     device: torch device of learned policies (auto, cpu, cuda). world_config: the world the policy
     will act in (baselines check it). seed: RNG seed of stochastic policies. inner: the policy that
-    `half_energy_return` runs until half energy (default `rtn`, the paper's Fig. 3 baseline).
+    `half_energy_return` runs until half energy (default `rtn`, the paper's Fig. 3 baseline), or that
+    `return_shield` runs until the frontier's return rule takes over (default `rtn`).
     action_selection: of a learned policy (`ActionSelection` or its text; default greedy), seeded by `seed`.
     A checkpoint or an action selection given to a policy that does not use it is an error.
     """
     if name not in POLICY_NAMES:
         raise ValueError(f"policy={name!r} is not valid; allowed values: {', '.join(POLICY_NAMES)}")
-    learned = name in LEARNED or (name == "half_energy_return" and inner in LEARNED)
+    learned = name in LEARNED or (name in WRAPPERS and inner in LEARNED)
     if not learned:
         unused = [flag for flag, v in (("checkpoint", checkpoint), ("action_selection", action_selection)) if v is not None]
         if unused:
-            what = name if name != "half_energy_return" else f"half_energy_return with inner {inner!r}"
+            what = name if name not in WRAPPERS else f"{name} with inner {inner!r}"
             raise ValueError(f"policy {what} does not use {' or '.join(unused)} (only {', '.join(LEARNED)} does)")
     selection = ActionSelection.parse(action_selection or "greedy")
     if name == "random":
@@ -49,10 +56,13 @@ def make_policy(name: str, *, checkpoint=None, device: str = "auto", world_confi
         except ImportError as err:
             raise ImportError(f"policy 'rtn' needs agents.policy.RTNPolicy, which cannot be imported: {err}") from err
         return RTNPolicy.from_checkpoint(checkpoint, device=device, action_selection=selection, seed=seed)
-    # half_energy_return
-    if inner in ("half_energy_return", "map_aware") or inner not in POLICY_NAMES:
-        allowed = [n for n in POLICY_NAMES if n not in ("half_energy_return", "map_aware")]
-        raise ValueError(f"inner={inner!r} is not valid; allowed values: {', '.join(allowed)}")
+    # the wrappers: half_energy_return, return_shield
+    if inner not in INNER_NAMES:
+        raise ValueError(f"inner={inner!r} is not valid; allowed values: {', '.join(INNER_NAMES)}")
+    wrapped = make_policy(inner, checkpoint=checkpoint, device=device, world_config=world_config, seed=seed,
+                          action_selection=action_selection if learned else None)
+    if name == "return_shield":
+        from baselines.return_shield import ReturnShield
+        return ReturnShield(wrapped, world_config=world_config)
     from baselines.half_energy import HalfEnergyReturn
-    return HalfEnergyReturn(inner=make_policy(inner, checkpoint=checkpoint, device=device, world_config=world_config,
-                                              seed=seed, action_selection=action_selection if learned else None))
+    return HalfEnergyReturn(inner=wrapped)

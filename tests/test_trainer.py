@@ -317,12 +317,13 @@ def runs(tmp_path_factory):
     p_kill = subprocess.Popen(_cmd(*SMOKE_ARGS, *fast, "--out", str(killed)), cwd=ROOT, env=_env(),
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     first = killed / "checkpoints" / "ckpt_000000100.pt"
-    deadline = time.monotonic() + 120
+    deadline = time.monotonic() + 900  # generous: a loaded 2-core machine runs the smoke preset slowly
     while not first.exists() and p_kill.poll() is None and time.monotonic() < deadline:
         time.sleep(0.005)
-    alive = p_kill.poll() is None
+    alive, written = p_kill.poll() is None, first.exists()
     p_kill.send_signal(signal.SIGKILL)
     p_kill.wait()
+    assert written, f"the run to be killed wrote no {first.name} within 900 s"
     out_ref = p_ref.communicate(timeout=300)[0].decode()
     assert p_ref.returncode == 0, out_ref
     assert alive and p_kill.returncode == -signal.SIGKILL, p_kill.stdout.read().decode()
