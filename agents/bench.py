@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import statistics
 import time
-from dataclasses import replace
 from pathlib import Path
 
 from agents.config import make_config
@@ -57,8 +56,8 @@ def _trainer(cfg):
 def _speed_trainer(**overrides):
     """A trainer of RTN-Explorer with the `cpu` preset's settings at batch 128 and `overrides`, its
     small (4,000-slot) buffer half filled, for timing gradient steps."""
-    return _trainer(replace(make_config("cpu"), **{"batch_size": 128, "buffer_size": 4_000, "prefill_fraction": 0.5,
-                                                  **overrides}))
+    return _trainer(make_config("cpu", **{"batch_size": 128, "buffer_size": 4_000, "prefill_fraction": 0.5,
+                                          **overrides}))
 
 
 def _steps_per_s(t, steps: int) -> float:
@@ -109,9 +108,7 @@ def collect_speed(steps: int = 200, repeats: int = 3, weights: str | None = None
     or crashes most of its UAVs early, a trained one keeps them exploring as during training.
     threads: torch threads (default: the preset's). Also returns active_uavs_per_env (mean transitions
     per environment step) and ms_per_step."""
-    cfg = replace(make_config("cpu"), buffer_size=20_000, compile=False)
-    if threads is not None:
-        cfg = replace(cfg, threads=threads)
+    cfg = make_config("cpu", buffer_size=20_000, compile=False, threads=threads)
     t = _trainer(cfg)
     if weights is not None:
         from agents.checkpoint import load_policy_weights
@@ -139,18 +136,18 @@ def section(args) -> dict:
     import torch
 
     cpu = make_config("cpu")
-    torch.set_num_threads(cpu.threads)
+    torch.set_num_threads(cpu.speed.threads)
     out = {"replay_bytes_per_transition": bytes_per_transition("global_local+centering", land_ok=cpu.action_mask)}
     out["replay_mb_for_50k"] = out["replay_bytes_per_transition"] * 50_000 / 1e6
-    precision = resolve_precision(cpu.precision)  # what the cpu preset runs on this machine
-    main = f"{precision}_{'compiled' if cpu.compile else 'eager'}"  # the cpu preset's mode here
+    precision = resolve_precision(cpu.speed.precision)  # what the cpu preset runs on this machine
+    main = f"{precision}_{'compiled' if cpu.speed.compile else 'eager'}"  # the cpu preset's mode here
     out["kernels"] = kernels().to_dict()
     out["precision_chosen"] = precision
     # the eager modes interleaved (their figures compare within the run): the preset's, the preset's
     # without the fused update, and the other precision (bf16 where it is not native runs emulated);
     # then the compiled modes and 2 threads, one after another
-    eager = {main: {"compile": cpu.compile, "precision": precision}}
-    if cpu.fused_update and precision == "bf16":
+    eager = {main: {"compile": cpu.speed.compile, "precision": precision}}
+    if cpu.speed.fused_update and precision == "bf16":
         eager[f"{main}_without_fused_update"] = {"fused_update": False, "precision": precision}
     steps = 20 if quick else 100
     if not quick:
@@ -165,20 +162,20 @@ def section(args) -> dict:
             r = train_speed(precision, True, steps=steps, repeats=repeats)
             by_mode[f"{precision}_compiled"] = r["steps_per_s"]
             out[f"compile_s_{precision}"] = r["first_call_s"]
-        other = 2 if cpu.threads == 1 else 1  # the preset's mode with the other thread count
-        r = train_speed(precision, cpu.compile, steps=steps, repeats=repeats, threads=other)
+        other = 2 if cpu.speed.threads == 1 else 1  # the preset's mode with the other thread count
+        r = train_speed(precision, cpu.speed.compile, steps=steps, repeats=repeats, threads=other)
         by_mode[f"{main}_{other}_threads"] = r["steps_per_s"]
-        torch.set_num_threads(cpu.threads)
+        torch.set_num_threads(cpu.speed.threads)
     out["train_steps_per_s"] = by_mode[main]
     out["train_steps_per_s_by_mode"] = by_mode
     by_variant = {"global_local+centering": by_mode[main]}
     for variant, fewer in (("none", 2), ("global_local", 1), ("centering", 10)):  # fewer steps for large nets
         n = 3 if quick else max(5, steps // fewer)
-        by_variant[variant] = train_speed(precision, cpu.compile, steps=n, repeats=repeats,
+        by_variant[variant] = train_speed(precision, cpu.speed.compile, steps=n, repeats=repeats,
                                           variant=variant)["steps_per_s"]
     out["train_steps_per_s_by_variant"] = by_variant
     out["train_config"] = {"variant": "global_local+centering", "batch_size": 128, "mode": main,
-                           "channels_last": cpu.channels_last, "fused_adam": cpu.fused_adam,
+                           "channels_last": cpu.speed.channels_last, "fused_adam": cpu.speed.fused_adam,
                            "threads": torch.get_num_threads(), "master_weights": "fp32",
                            "fused_update": inter[main].get("fused_update", "off")}
     c = collect_speed(steps=30 if quick else 200, repeats=repeats)
@@ -194,10 +191,10 @@ def section(args) -> dict:
                                          "active_uavs_per_env": c["active_uavs_per_env"],
                                          "ms_per_step": c["ms_per_step"]}
         if not quick:  # both cores on one collection (training runs use 1 thread each, two at a time)
-            other = 2 if cpu.threads == 1 else 1
+            other = 2 if cpu.speed.threads == 1 else 1
             c = collect_speed(steps=200, repeats=repeats, weights=str(RTN_CHECKPOINT), threads=other)
             out[f"collect_agent_transitions_per_s_trained_{other}_threads"] = c["transitions_per_s"]
-            torch.set_num_threads(cpu.threads)
+            torch.set_num_threads(cpu.speed.threads)
     return out
 
 

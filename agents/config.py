@@ -1,8 +1,16 @@
 """Training configuration of the DDQN agent (docs/spec.md §10) and its named presets.
 
 Every constant of the training recipe is a field of `TrainConfig`; a preset is a named instance
-(`PRESETS`). Variant, penalty, difficulty and world are orthogonal to the preset: `make_config`
-applies them (and any other override) to any preset.
+(`PRESETS`). The problem (`TrainConfig.episode`, a `benchmark.env.EpisodeSpec`: world, penalty,
+difficulty) and the variant are orthogonal to the preset: `make_config` applies them (and any other
+override) to any preset. How a run computes (numerics mode, kernels, threads), which sets its speed
+but not its recipe, is `TrainConfig.speed` (`SpeedConfig`).
+
+Field names: the nested fields' entries keep their flat names wherever a user types them
+(``--set penalty=euclidean``, ``--set precision=auto``, ``make_config(..., world="tight")``) and on
+disk: `TrainConfig.to_dict` writes the flat form every committed config.json and checkpoint holds
+(and readers of that JSON, e.g. `agents.policy.RTNPolicy`, read), and `config_from_dict` reads both
+that and the nested form (`FLAT_NAMES` maps a flat name to its nested field).
 
 What "a step" counts (used throughout `agents/`):
 
@@ -22,19 +30,62 @@ run gradient steps / environment steps = `gradient_steps_per_env_step` exactly.
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 
 from agents.processing import validate_variant
-from benchmark.env.config import DEFAULT_DIFFICULTY, DEFAULT_PENALTY, DEFAULT_WORLD, PENALTIES, WORLD_PRESETS, check_choice, check_difficulty
+from benchmark.env.config import EpisodeSpec, check_choice
 from benchmark.policy import ActionSelection
 
-__all__ = ["TrainConfig", "PRESETS", "PRECISIONS", "COMPILE_MODES", "make_config", "config_from_dict", "parse_field",
-           "preset_names"]
+__all__ = ["TrainConfig", "SpeedConfig", "PRESETS", "PRECISIONS", "COMPILE_MODES", "FLAT_NAMES", "FIELD_NAMES",
+           "make_config", "with_overrides", "config_from_dict", "flat_config_dict", "parse_field", "preset_names"]
 
 #: Numeric modes of the forward/backward passes; master weights and optimizer state are always fp32.
 PRECISIONS = ("auto", "fp32", "bf16")
 #: torch.compile modes accepted by `compile_mode`.
 COMPILE_MODES = ("default", "reduce-overhead", "max-autotune-no-cudagraphs", "max-autotune")
+
+
+@dataclass(frozen=True)
+class SpeedConfig:
+    """How a run computes, not what it learns from: the numerics mode and the kernels' knobs, chosen
+    for speed. `precision` (bf16 arithmetic), `compile`, `fused_update` and `threads` may change the
+    last bits of the numbers (a kernel's summation order); `inference_pad` and `channels_last` only
+    the speed. The device is not here: it is `TrainConfig.device`."""
+
+    precision: str = "fp32"
+    """"fp32"; "bf16": forward and backward in bfloat16, exactly what torch.autocast(bfloat16)
+    computes (weights cast from fp32 masters once per gradient step; a test compares the two bit for
+    bit), with fp32 optimizer state and an fp32 loss; or "auto": bf16 where the kernel probe finds it
+    native on this machine (AVX-512/AMX CPUs, CUDA), else fp32 (`agents.fast.kernels`; config.json's
+    environment.precision says which ran). PRECISIONS."""
+    compile: bool = False
+    """torch.compile the whole gradient step (forward, DDQN target, loss, backward, Adam, soft update)."""
+    compile_mode: str = "default"
+    """torch.compile mode (COMPILE_MODES)."""
+    channels_last: bool = False
+    """Store network weights and map batches in channels-last memory format (faster oneDNN convs)."""
+    fused_adam: bool = True
+    """Use the fused (single-kernel) Adam implementation (torch.optim.Adam(fused=True))."""
+    fused_update: bool = False
+    """bf16, eager, on the CPU (with fused_adam and amsgrad): after the backward pass, one C pass per
+    weight tensor does the Adam step, the soft target update and the next step's bf16 copies of both
+    networks (`agents.fast.fused_update`), bit-identical to fused Adam + lerp + casts; collection then
+    acts with that bf16 copy. Used only where a C compiler exists and the loop's self-check passes
+    on this machine; otherwise the torch path runs (config.json says which: environment.fused_update)."""
+    threads: int = 0
+    """torch.set_num_threads(threads) when > 0; 0 leaves torch's default."""
+    inference_pad: int = 16
+    """Batched action selection pads the number of active UAVs up to a multiple of this (at most to
+    num_envs x 6 rows), so oneDNN sees few distinct batch shapes (a new shape costs a slow primitive
+    creation)."""
+
+    def __post_init__(self):
+        check_choice("precision", self.precision, PRECISIONS)
+        check_choice("compile_mode", self.compile_mode, COMPILE_MODES)
+        if self.threads < 0:
+            raise ValueError(f"threads={self.threads} must be >= 0")
+        if int(self.inference_pad) < 1:
+            raise ValueError(f"inference_pad={self.inference_pad!r} must be >= 1")
 
 
 @dataclass(frozen=True)
@@ -46,13 +97,10 @@ class TrainConfig:
     """Name of the preset this config was built from (recorded in every run folder and checkpoint)."""
     variant: str = "global_local+centering"
     """Map-processing variant of Table 2 (agents.processing.VARIANTS); the default is RTN-Explorer."""
-    penalty: str = DEFAULT_PENALTY
-    """Landing-failure penalty of Fig. 4 (benchmark.env.PENALTIES); shortest_path is the paper's."""
-    difficulty: tuple[int, int] = DEFAULT_DIFFICULTY
-    """Map-generator difficulty [d_m, d_t], entries in {1, 2} (docs/spec.md §2; Fig. 5 sweeps it)."""
-    world: str = DEFAULT_WORLD
-    """World preset (benchmark.env.WORLD_PRESETS). UAV count uniform in [2, 6] and energy uniform in
-    [400, 450] per episode come from the world (VectorEnv with num_uavs=None) [paper]."""
+    episode: EpisodeSpec = field(default_factory=EpisodeSpec)
+    """The problem: world preset, landing-failure penalty of Fig. 4 (shortest_path is the paper's) and
+    map-generator difficulty [d_m, d_t] (Fig. 5 sweeps it). UAV count uniform in [2, 6] and energy
+    uniform in [400, 450] per episode come from the world (VectorEnv with num_uavs=None) [paper]."""
 
     global_cell: int = 3
     """g: average-pooling cell of the global view (Eq. 23-25, Table 1) [paper]."""
@@ -134,32 +182,8 @@ class TrainConfig:
     """Seed stream of the greedy evaluation run during training = seed + eval_seed_offset [choice]."""
     device: str = "auto"
     """"auto" (CUDA when available, else CPU), "cpu", "cuda" or "cuda:N"."""
-    precision: str = "fp32"
-    """"fp32"; "bf16": forward and backward in bfloat16, exactly what torch.autocast(bfloat16)
-    computes (weights cast from fp32 masters once per gradient step; a test compares the two bit for
-    bit), with fp32 optimizer state and an fp32 loss; or "auto": bf16 where the kernel probe finds it
-    native on this machine (AVX-512/AMX CPUs, CUDA), else fp32 (`agents.fast.kernels`; config.json's
-    environment.precision says which ran). PRECISIONS."""
-    compile: bool = False
-    """torch.compile the whole gradient step (forward, DDQN target, loss, backward, Adam, soft update)."""
-    compile_mode: str = "default"
-    """torch.compile mode (COMPILE_MODES)."""
-    channels_last: bool = False
-    """Store network weights and map batches in channels-last memory format (faster oneDNN convs)."""
-    fused_adam: bool = True
-    """Use the fused (single-kernel) Adam implementation (torch.optim.Adam(fused=True))."""
-    fused_update: bool = False
-    """bf16, eager, on the CPU (with fused_adam and amsgrad): after the backward pass, one C pass per
-    weight tensor does the Adam step, the soft target update and the next step's bf16 copies of both
-    networks (`agents.fast.fused_update`), bit-identical to fused Adam + lerp + casts; collection then
-    acts with that bf16 copy. Used only where a C compiler exists and the loop's self-check passes
-    on this machine; otherwise the torch path runs (config.json says which: environment.fused_update)."""
-    threads: int = 0
-    """torch.set_num_threads(threads) when > 0; 0 leaves torch's default."""
-    inference_pad: int = 16
-    """Batched action selection pads the number of active UAVs up to a multiple of this (at most to
-    num_envs x 6 rows), so oneDNN sees few distinct batch shapes (a new shape costs a slow primitive
-    creation)."""
+    speed: SpeedConfig = field(default_factory=SpeedConfig)
+    """Numerics mode and kernel knobs (`SpeedConfig`)."""
     checkpoint_interval: int = 50_000
     """Write a checkpoint every this many gradient steps (and always at the end)."""
     keep_checkpoints: int = 3
@@ -187,11 +211,10 @@ class TrainConfig:
         validate_variant(self.variant)
         if self.record_every < 0:
             raise ValueError(f"record_every={self.record_every} must be >= 0 (0 = no recording)")
-        check_choice("penalty", self.penalty, PENALTIES)
-        check_choice("world", self.world, tuple(WORLD_PRESETS))
-        check_choice("precision", self.precision, PRECISIONS)
-        check_choice("compile_mode", self.compile_mode, COMPILE_MODES)
-        object.__setattr__(self, "difficulty", check_difficulty(self.difficulty))
+        if not isinstance(self.episode, EpisodeSpec):
+            raise ValueError(f"episode={self.episode!r} must be a benchmark.env.EpisodeSpec")
+        if not isinstance(self.speed, SpeedConfig):
+            raise ValueError(f"speed={self.speed!r} must be a SpeedConfig")
         selections = self.eval_action_selections
         if isinstance(selections, str):  # "greedy,softmax:0.1"
             selections = selections.split(",")
@@ -203,7 +226,7 @@ class TrainConfig:
             raise ValueError("eval_action_selections: give at least one (e.g. greedy)")
         object.__setattr__(self, "eval_action_selections", selections)
         positive = ("buffer_size", "batch_size", "num_envs", "checkpoint_interval", "log_interval",
-                    "stats_window", "keep_checkpoints", "inference_pad", "global_cell", "local_size")
+                    "stats_window", "keep_checkpoints", "global_cell", "local_size")
         for name in positive:
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name}={getattr(self, name)!r} must be >= 1")
@@ -229,11 +252,11 @@ class TrainConfig:
         if self.lr <= 0 or self.lr_final < 0 or self.lr_decay_start < 0 or self.lr_decay_steps < 0:
             raise ValueError("lr must be > 0 and lr_final, lr_decay_start, lr_decay_steps >= 0 "
                              f"(got {self.lr}, {self.lr_final}, {self.lr_decay_start}, {self.lr_decay_steps})")
-        if self.lr_final > 0 and self.compile:
+        if self.lr_final > 0 and self.speed.compile:
             raise ValueError(f"lr_final={self.lr_final} (a learning-rate schedule) cannot run with compile=true: "
                              "the compiled step would recompile at every new rate; use compile=false")
-        if self.eval_episodes < 0 or self.eval_interval < 0 or self.threads < 0:
-            raise ValueError("eval_episodes, eval_interval and threads must be >= 0")
+        if self.eval_episodes < 0 or self.eval_interval < 0:
+            raise ValueError("eval_episodes and eval_interval must be >= 0")
 
     def temperature_at(self, grad_step: int) -> float:
         """beta of the behaviour policy (Eq. 28) at gradient step `grad_step` (the schedule above)."""
@@ -245,9 +268,18 @@ class TrainConfig:
         return _geometric(self.lr, self.lr_final, self.lr_decay_start, self.lr_decay_steps, grad_step)
 
     def to_dict(self) -> dict:
-        """JSON-able dict of every field (difficulty as a list)."""
-        d = asdict(self)
-        d["difficulty"] = list(self.difficulty)
+        """JSON-able dict of every field in the flat form (the nested fields' entries under their own
+        names, in the order of the flat configs written before the nesting; difficulty as a list)."""
+        d = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name == "episode":
+                d.update(penalty=value.penalty, difficulty=value.difficulty, world=value.world)
+            elif f.name in _NESTED:
+                d.update(asdict(value))
+            else:
+                d[f.name] = value
+        d["difficulty"] = list(self.episode.difficulty)
         d["eval_action_selections"] = list(self.eval_action_selections)
         return d
 
@@ -260,19 +292,59 @@ def _geometric(start: float, final: float, begin: int, length: int, step: int) -
     return start * (final / start) ** frac
 
 
+_NESTED = {"episode": EpisodeSpec, "speed": SpeedConfig}
+FLAT_NAMES: dict[str, str] = {f.name: group for group, cls in _NESTED.items() for f in fields(cls)}
+"""Flat name (as typed in ``--set`` and written in config.json) -> the TrainConfig field holding it."""
+
+
+def flat_config_dict(d: dict) -> dict:
+    """A config dict in the flat form (`TrainConfig.to_dict`'s), from the flat or the nested form;
+    partial dicts stay partial (what `RTNPolicy` reads from a checkpoint)."""
+    out = {}
+    for key, value in d.items():
+        if key in _NESTED and isinstance(value, dict):
+            out.update(value)
+        else:
+            out[key] = value
+    return out
+
+
 def config_from_dict(d: dict) -> TrainConfig:
-    """Inverse of `TrainConfig.to_dict`; unknown keys are an error (a config of another version)."""
-    names = {f.name for f in fields(TrainConfig)}
-    unknown = sorted(set(d) - names)
+    """Inverse of `TrainConfig.to_dict`, reading the flat form and the nested one ("episode" and
+    "speed" as dicts); unknown keys are an error (a config of another version)."""
+    d = flat_config_dict(d)
+    names = {f.name for f in fields(TrainConfig)} - set(_NESTED)
+    unknown = sorted(set(d) - names - set(FLAT_NAMES))
     if unknown:
         raise ValueError(f"unknown TrainConfig field(s) {unknown}")
-    d = dict(d)
     d.setdefault("action_mask", False)  # configs written before the field existed trained without it
     if "difficulty" in d:
         d["difficulty"] = tuple(d["difficulty"])
     if "eval_action_selections" in d:
         d["eval_action_selections"] = tuple(d["eval_action_selections"])
-    return TrainConfig(**d)
+    top = {k: v for k, v in d.items() if k not in FLAT_NAMES}
+    nested = {group: cls(**{k: v for k, v in d.items() if FLAT_NAMES.get(k) == group})
+              for group, cls in _NESTED.items()}
+    return TrainConfig(**top, **nested)
+
+
+def with_overrides(cfg: TrainConfig, **changes) -> TrainConfig:
+    """`cfg` with `changes`, validated: TrainConfig fields (episode=EpisodeSpec(...), speed=...) or
+    the flat names of the nested fields' entries (penalty="euclidean", precision="auto"), which apply
+    on top of a nested value given alongside."""
+    top = {k: v for k, v in changes.items() if k not in FLAT_NAMES}
+    names = {f.name for f in fields(TrainConfig)}
+    unknown = sorted(set(top) - names)
+    if unknown:
+        raise ValueError(f"unknown TrainConfig field(s) {unknown}; "
+                         f"valid: {', '.join(sorted(names | set(FLAT_NAMES)))}")
+    if "variant" in top:
+        validate_variant(top["variant"])
+    for group in _NESTED:
+        entries = {k: v for k, v in changes.items() if FLAT_NAMES.get(k) == group}
+        if entries:
+            top[group] = replace(top.get(group, getattr(cfg, group)), **entries)
+    return replace(cfg, **top)
 
 
 PAPER = TrainConfig(
@@ -286,7 +358,7 @@ evaluation of 100 episodes every 250,000 gradient steps and at the end. On a GPU
 precision/compile may be changed with `make_config(..., precision="bf16", compile=True)` without
 changing the recipe, but the preset keeps the reference numerics."""
 
-CPU = replace(
+CPU = with_overrides(
     PAPER,
     preset="cpu",
     total_gradient_steps=200_000,
@@ -339,7 +411,7 @@ buffer with uniform random actions, the action mask of Eq. 5, the network, the p
 (The first `cpu` agents, trained before `action_mask` existed, chose among all six actions: their
 configs read action_mask = False.)"""
 
-SMOKE = replace(
+SMOKE = with_overrides(
     PAPER,
     preset="smoke",
     total_gradient_steps=300,
@@ -366,6 +438,10 @@ code path, not learning."""
 
 PRESETS: dict[str, TrainConfig] = {"paper": PAPER, "cpu": CPU, "smoke": SMOKE}
 
+FIELD_NAMES: tuple[str, ...] = tuple(PAPER.to_dict())
+"""The names a user types for a config's values (`--set NAME=VALUE`, a sweep's "set"): every
+TrainConfig field but the nested ones, whose entries come under their own names (`FLAT_NAMES`)."""
+
 
 def preset_names() -> tuple[str, ...]:
     return tuple(PRESETS)
@@ -381,10 +457,14 @@ def parse_field(name: str, value):
     ints or of names: comma-separated ("1,2", "greedy,softmax:0.1") or a list; str: as given. Raises ValueError naming the field and,
     for an unknown one, the valid names. The one parser of `python -m benchmark train --set` and
     `python -m benchmark sweep --set` (and of a sweep config file's "set")."""
-    kinds = {f.name: type(getattr(PRESETS["paper"], f.name)) for f in fields(TrainConfig)}
+    paper = PRESETS["paper"].to_dict()
+    paper["difficulty"] = PRESETS["paper"].episode.difficulty
+    kinds = {k: type(v) for k, v in paper.items()}
     if name not in kinds:
-        raise ValueError(f"--set {name}: unknown TrainConfig field; valid: {', '.join(sorted(kinds))}")
+        raise ValueError(f"--set {name}: unknown TrainConfig field; valid: {', '.join(sorted(FIELD_NAMES))}")
     kind = kinds[name]
+    if kind is list:  # eval_action_selections
+        kind = tuple
     text = value.strip() if isinstance(value, str) else value
     try:
         if kind is bool:
@@ -401,7 +481,7 @@ def parse_field(name: str, value):
             return float(text)
         if kind is tuple:
             items = text.split(",") if isinstance(text, str) else list(text)
-            if isinstance(getattr(PRESETS["paper"], name)[0], str):  # a tuple of names
+            if isinstance(paper[name][0], str):  # a tuple of names
                 return tuple(str(v).strip() for v in items)
             return tuple(_parse_int(v) for v in items)
         if not isinstance(text, str):
@@ -419,17 +499,11 @@ def _parse_int(v) -> int:
 
 
 def make_config(preset: str = "paper", **overrides) -> TrainConfig:
-    """The named preset with `overrides` (None values are ignored), validated.
+    """The named preset with `overrides` (None values are ignored; names as in `with_overrides`), validated.
 
-    Typical overrides: variant, penalty, difficulty, world, seed, device, total_gradient_steps.
+    Typical overrides: episode (or its entries world, penalty, difficulty), variant, seed, device,
+    total_gradient_steps.
     """
     check_choice("preset", preset, tuple(PRESETS))
-    names = {f.name for f in fields(TrainConfig)}
-    changes = {k: v for k, v in overrides.items() if v is not None}
-    unknown = sorted(set(changes) - names)
-    if unknown:
-        raise ValueError(f"unknown TrainConfig field(s) {unknown}; valid: {', '.join(sorted(names))}")
-    if "variant" in changes:
-        validate_variant(changes["variant"])
-    return replace(PRESETS[preset], **changes)
+    return with_overrides(PRESETS[preset], **{k: v for k, v in overrides.items() if v is not None})
 

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from agents.checkpoint import CheckpointError, check_same_network, load_policy_weights, network_info
+from agents.config import flat_config_dict
 from agents.fast.fused_q import fused_available, fused_q
 from agents.fast.kernels import kernels, resolve_precision
 from agents.network import QNetwork, params_of, q_with_params
@@ -219,7 +220,7 @@ class RTNPolicy:
     def __init__(self, net: QNetwork, config, *, device: str | torch.device = "auto", precision: str = "auto",
                  action_selection: ActionSelection | str = "greedy", seed: int = 0, meta: dict | None = None,
                  channels_last: bool | None = None, pad: int | None = None, energy_scale: int | None = None):
-        cfg = config.to_dict() if hasattr(config, "to_dict") else dict(config)
+        cfg = config.to_dict() if hasattr(config, "to_dict") else flat_config_dict(config)
         self.config = cfg
         self.variant = cfg["variant"]
         if net.variant != self.variant:
@@ -227,9 +228,9 @@ class RTNPolicy:
         self.g = int(cfg.get("global_cell", DEFAULT_GLOBAL_CELL))
         self.l = int(cfg.get("local_size", DEFAULT_LOCAL_SIZE))
         if energy_scale is None:  # the training world's (observations of another world must match it)
-            from benchmark.env import world_preset
+            from benchmark.env import DEFAULT_WORLD, world_preset
 
-            energy_scale = world_energy_scale(world_preset(cfg.get("world", "paper")))
+            energy_scale = world_energy_scale(world_preset(cfg.get("world", DEFAULT_WORLD)))
         self.energy_scale = int(energy_scale)
         self.device = resolve_device(device)
         if precision == "auto":  # bf16 (or auto) training: bf16 where it is native here, else fp32

@@ -27,7 +27,6 @@ import contextlib
 import datetime as _dt
 import json
 import shutil
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +34,7 @@ import torch
 
 from agents.checkpoint import (POLICY_FORMAT, TRAIN_FORMAT, CheckpointError, check_same_network, checkpoint_paths,
                                file_sha256, latest_checkpoint, load_checkpoint, network_info)
-from agents.config import TrainConfig, config_from_dict
+from agents.config import TrainConfig, config_from_dict, with_overrides
 from agents.run_folder import default_run_dir, git_info, refuse_existing_run
 from agents.trainer import Trainer
 
@@ -82,7 +81,7 @@ def resume(run_dir: str | Path, total_gradient_steps: int | None = None, progres
     body = load_checkpoint(path, TRAIN_FORMAT)
     cfg = config_from_dict(body["config"])
     changes = _run_changes(total_gradient_steps, device, threads)
-    cfg = replace(cfg, **changes)
+    cfg = with_overrides(cfg, **changes)
     for stale in (run_dir / "checkpoints").glob(".*.tmp"):  # a write the killed process did not finish
         stale.unlink(missing_ok=True)
     trainer = Trainer(cfg, run_dir, progress)
@@ -106,8 +105,10 @@ episode ids inside what the MCAP recorder can encode (benchmark.recording.MAX_EP
 runs continued before the offset was lowered to this value (see git log) used 2**40."""
 
 
-#: TrainConfig fields a continued run cannot change: the problem and the network.
-CONTINUE_FIXED = ("variant", "penalty", "difficulty", "world", "global_cell", "local_size", "env_first_episode")
+#: TrainConfig fields (and the episode spec's entries, by their flat names) a continued run cannot
+#: change: the problem and the network.
+CONTINUE_FIXED = ("variant", "episode", "penalty", "difficulty", "world", "global_cell", "local_size",
+                  "env_first_episode")
 
 
 def continue_from_policy(published_dir: str | Path, run_dir: str | Path, total_gradient_steps: int | None = None,
@@ -141,7 +142,7 @@ def continue_from_policy(published_dir: str | Path, run_dir: str | Path, total_g
                          f"(fixed: {', '.join(CONTINUE_FIXED)})")
     changes = {**(overrides or {}), **_run_changes(total_gradient_steps, device, threads)}
     changes["env_first_episode"] = cfg.env_first_episode + CONTINUE_EPISODE_OFFSET
-    cfg = replace(cfg, **changes)
+    cfg = with_overrides(cfg, **changes)
     c = body["counters"]
     step = int(c["grad_steps"])
     if step >= cfg.total_gradient_steps:

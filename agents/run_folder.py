@@ -148,7 +148,7 @@ def refuse_existing_run(run_dir: str | Path, keep=()) -> None:
 
 def default_run_dir(cfg: TrainConfig, root: str | Path = "runs") -> Path:
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    return Path(root) / f"{stamp}_{cfg.variant}_{cfg.penalty}"
+    return Path(root) / f"{stamp}_{cfg.variant}_{cfg.episode.penalty}"
 
 
 def git_info(root: Path | None = None) -> dict:

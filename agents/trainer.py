@@ -47,11 +47,10 @@ from agents.policy import (LAND, RTNPolicy, acting_copy, autocast, batched_q, la
                            world_energy_scale)
 from agents.replay import ReplayBuffer
 from agents.run_folder import RunFolder, git_info
-from benchmark.env import NUM_ACTIONS, EnvState, VectorEnv, observe, world_preset
-from benchmark.env.maps import sample_episodes
-from benchmark.evaluate import run_episodes
+from benchmark.env import NUM_ACTIONS, EnvState, VectorEnv, observe
+from benchmark.evaluate import evaluate_pooled
 
-__all__ = ["ddqn_target", "td_loss", "softmax_policy", "soft_update_", "Trainer", "evaluate", "env_state_dict",
+__all__ = ["ddqn_target", "td_loss", "softmax_policy", "soft_update_", "Trainer", "env_state_dict",
            "load_env_state"]
 
 
@@ -64,30 +63,12 @@ __all__ = ["ddqn_target", "td_loss", "softmax_policy", "soft_update_", "Trainer"
 # step (agents/fast/step.py); softmax_policy (Eq. 28) in agents/policy.py.
 
 
-# ==============================================================================================
-# 2. Greedy evaluation (seeded episodes, separate from the training stream)
-# ==============================================================================================
-
-
-def evaluate(policy, world, difficulty, episodes: int, seed: int, num_uavs: int | None = None,
-             max_envs: int = 100) -> dict:
-    """Run episodes 0..episodes-1 of seed stream `seed` with `policy` (the harness's `run_episodes`, in
-    batches of at most `max_envs`); pooled metrics. num_uavs None: each episode's team size from the stream."""
-    expl, returned, launched, steps = [], 0, 0, []
-    for start in range(0, episodes, max_envs):
-        ids = np.arange(start, min(start + max_envs, episodes))
-        _, m = run_episodes(policy, sample_episodes(seed, ids, world, difficulty, num_uavs=num_uavs), world)
-        expl.extend(m["exploration_rate"].tolist())
-        returned += int(m["returned"].sum())
-        launched += int(m["launched"].sum())
-        steps.extend(m["steps"].tolist())
-    return {"episodes": episodes, "exploration_rate": float(np.mean(expl)) if expl else float("nan"),
-            "return_rate": returned / launched if launched else float("nan"), "returned": returned,
-            "launched": launched, "mean_steps": float(np.mean(steps)) if steps else float("nan")}
+# The evaluation during training (seeded episodes of a validation stream, separate from the training
+# stream) is the harness's: `benchmark.evaluate.evaluate_pooled` (see `Trainer.evaluate_now`).
 
 
 # ==============================================================================================
-# 3. The trainer
+# 2. The trainer
 # ==============================================================================================
 
 
@@ -104,10 +85,11 @@ class Trainer:
         self.run_dir = Path(run_dir) if run_dir is not None else None
         self.folder = RunFolder(self.run_dir) if self.run_dir is not None else None
         self.progress = sys.stderr.isatty() if progress is None else progress
-        if cfg.threads > 0:
-            torch.set_num_threads(cfg.threads)
+        speed = cfg.speed
+        if speed.threads > 0:
+            torch.set_num_threads(speed.threads)
         self.device = resolve_device(cfg.device)
-        self.precision = resolve_precision(cfg.precision, self.device)  # "auto": bf16 where native here
+        self.precision = resolve_precision(speed.precision, self.device)  # "auto": bf16 where native here
         self.step_dtype = torch.bfloat16 if self.precision == "bf16" else torch.float32  # the gradient step's arithmetic
         if self.precision == "bf16" and not bf16_native(self.device):
             print(f"warning: precision bf16 is not native here ({kernels().reasons.get('fused_bf16')}); it runs "
@@ -116,9 +98,9 @@ class Trainer:
 
         # --- world and environments: team size in [2, 6] and energy in [400, 450] per episode come
         # from the world (num_uavs=None); the training stream is seed + env_seed_offset.
-        self.world = world_preset(cfg.world, cfg.penalty)
+        self.world = cfg.episode.world_config()
         self.env = VectorEnv(cfg.num_envs, self.world, seed=cfg.seed + cfg.env_seed_offset,
-                             difficulty=cfg.difficulty, num_uavs=None, first_episode=cfg.env_first_episode)
+                             difficulty=cfg.episode.difficulty, num_uavs=None, first_episode=cfg.env_first_episode)
         self.env.reset()
         self.num_uavs = self.world.max_uavs
         self.energy_scale = world_energy_scale(self.world)  # observations' energies are k / energy_scale
@@ -127,13 +109,13 @@ class Trainer:
         torch.manual_seed(cfg.seed)
         self.online = QNetwork(cfg.variant, map_size=self.world.size, g=cfg.global_cell, l=cfg.local_size)
         self.online.to(self.device)
-        if cfg.channels_last:
+        if speed.channels_last:
             self.online = self.online.to(memory_format=torch.channels_last)
         self.target = copy.deepcopy(self.online)
         self._acting = acting_copy(self.online, self.precision)  # collection's network: bf16 weights under bf16
         for p in self.target.parameters():
             p.requires_grad_(False)
-        fused = bool(cfg.fused_adam)
+        fused = bool(speed.fused_adam)
         self.optimizer = torch.optim.Adam(self.online.parameters(), lr=cfg.lr, eps=cfg.adam_eps, amsgrad=cfg.amsgrad,
                                           **({"fused": True} if fused else {}))
 
@@ -167,9 +149,10 @@ class Trainer:
         # (agents/fast/step.py: bf16 weight casts, oneDNN's fused kernels, the fused Adam + soft update)
         self.fast, self.fused_update_note = fast_step(
             self.online, self.target, self.optimizer, precision=self.precision, device=self.device,
-            compile=cfg.compile, fused_adam=cfg.fused_adam, amsgrad=cfg.amsgrad, want_fused_update=cfg.fused_update)
+            compile=speed.compile, fused_adam=speed.fused_adam, amsgrad=cfg.amsgrad,
+            want_fused_update=speed.fused_update)
         step = self.fast or self.reference_step
-        self._step = torch.compile(step, mode=cfg.compile_mode, dynamic=False) if cfg.compile else step
+        self._step = torch.compile(step, mode=speed.compile_mode, dynamic=False) if speed.compile else step
 
     # ------------------------------------------------------------------------------------------
     # collection: one synchronous step of all environments
@@ -199,7 +182,7 @@ class Trainer:
                 sync_acting_copy(self._acting, self.online)
             q = batched_q(self._acting, packed, energy, cfg.variant, g=cfg.global_cell,
                           energy_scale=self.energy_scale, device=self.device,
-                          precision=self.precision, channels_last=cfg.channels_last, pad=cfg.inference_pad,
+                          precision=self.precision, channels_last=cfg.speed.channels_last, pad=cfg.speed.inference_pad,
                           max_rows=cfg.num_envs * self.num_uavs, params=weights)
             if land_ok is not None:
                 q = mask_unavailable(q, torch.from_numpy(land_ok))
@@ -233,7 +216,7 @@ class Trainer:
         recordings.mkdir(parents=True, exist_ok=True)
         meta = {"policy": {"name": "rtn-training", "variant": self.cfg.variant, "behaviour": "soft-max",
                            "temperature": self.cfg.temperature},
-                "config": asdict(self.cfg), "seed": self.cfg.seed, "git": git_info(),
+                "config": self.cfg.to_dict(), "seed": self.cfg.seed, "git": git_info(),
                 "from_gradient_step": self.grad_steps}
         self.recorder = Recorder(recordings / f"train_from_{self.grad_steps:09d}.mcap", meta)
         self._recording = np.zeros(self.cfg.num_envs, dtype=bool)  # [E] env's current episode is recorded
@@ -283,7 +266,7 @@ class Trainer:
     def sample_batch(self):
         """A minibatch whose views are the step's float branch tensors (bf16 or float32, in the
         step's memory format), read straight from the buffer's storage."""
-        return self.buffer.sample(self.cfg.batch_size, self.step_dtype, self.cfg.channels_last)
+        return self.buffer.sample(self.cfg.batch_size, self.step_dtype, self.cfg.speed.channels_last)
 
     def gradient_step(self) -> None:
         if self.cfg.lr_final > 0:  # the learning-rate schedule (TrainConfig.lr_at); fused Adam reads it per step
@@ -396,17 +379,19 @@ class Trainer:
 
     def policy(self, action_selection: str = "greedy", seed: int = 0) -> RTNPolicy:
         return RTNPolicy(self.online, self.cfg, device=self.device, precision=self.precision,
-                         channels_last=self.cfg.channels_last, pad=self.cfg.inference_pad,
+                         channels_last=self.cfg.speed.channels_last, pad=self.cfg.speed.inference_pad,
                          energy_scale=self.energy_scale, action_selection=action_selection, seed=seed)
 
     def evaluate_now(self) -> dict:
-        """Evaluate on the validation stream (seed + eval_seed_offset) under every one of
-        cfg.eval_action_selections (one eval.csv row each); returns the first's row."""
+        """Evaluate on the validation stream (seed + eval_seed_offset; each episode's team size from the
+        stream) with the harness's `evaluate_pooled` under every one of cfg.eval_action_selections (one
+        eval.csv row each); returns the first's row."""
         cfg = self.cfg
         seed = cfg.seed + cfg.eval_seed_offset
         rows = []
         for selection in cfg.eval_action_selections:
-            res = evaluate(self.policy(selection, seed), self.world, cfg.difficulty, cfg.eval_episodes, seed)
+            res = evaluate_pooled(self.policy(selection, seed), self.world, cfg.episode.difficulty,
+                                  cfg.eval_episodes, seed)
             rows.append({"grad_step": self.grad_steps, **res, "wall_s": self._now(), "action_selection": selection})
         self.online.train()
         self.last_eval = self.grad_steps
@@ -505,7 +490,7 @@ def _sub_seed(seed: int, stream: int) -> np.random.SeedSequence:
 
 
 # ==============================================================================================
-# 4. Checkpoint state of the environments (numpy arrays <-> tensors for the safe loader)
+# 3. Checkpoint state of the environments (numpy arrays <-> tensors for the safe loader)
 # ==============================================================================================
 
 

@@ -16,8 +16,7 @@ import sys
 import numpy as np
 import pandas as pd
 
-from .env import WorldConfig, episode_metrics, observe, reset, sample_episodes, step, world_preset
-from .env.config import DEFAULT_DIFFICULTY, DEFAULT_PENALTY, DEFAULT_WORLD, check_difficulty
+from .env import EpisodeSpec, WorldConfig, episode_metrics, observe, reset, sample_episodes, step
 from .flags import check_uavs
 from .policy import Policy
 from .stats import bootstrap_mean_ci, wilson_ci
@@ -101,15 +100,39 @@ def run_episodes(policy: Policy, episodes, config: WorldConfig, recorder=None, b
     return state, episode_metrics(state)
 
 
+def evaluate_pooled(policy: Policy, config: WorldConfig, difficulty, episodes: int, seed: int,
+                    num_uavs: int | None = None, max_envs: int = 100) -> dict:
+    """Run episodes 0..episodes-1 of seed stream `seed` with `policy` (`run_episodes`, in batches of at
+    most `max_envs`); metrics pooled over all of them: mean exploration rate, return rate = returned /
+    launched UAVs, mean steps. num_uavs None: each episode's team size from the stream (the trainer's
+    validation evaluation)."""
+    expl, returned, launched, steps = [], 0, 0, []
+    for start in range(0, episodes, max_envs):
+        ids = np.arange(start, min(start + max_envs, episodes))
+        _, m = run_episodes(policy, sample_episodes(seed, ids, config, difficulty, num_uavs=num_uavs), config)
+        expl.extend(m["exploration_rate"].tolist())
+        returned += int(m["returned"].sum())
+        launched += int(m["launched"].sum())
+        steps.extend(m["steps"].tolist())
+    return {"episodes": episodes, "exploration_rate": float(np.mean(expl)) if expl else float("nan"),
+            "return_rate": returned / launched if launched else float("nan"), "returned": returned,
+            "launched": launched, "mean_steps": float(np.mean(steps)) if steps else float("nan")}
+
+
 def max_steps(config: WorldConfig) -> int:
     """The longest an episode of `config` can last: its largest initial energy, one unit a step."""
     return int(config.energy_range[1])
 
 
-def _world_config(world, penalty: str) -> tuple[str, WorldConfig]:
+def _episode_world(spec: EpisodeSpec | None, world, penalty, difficulty) -> tuple[EpisodeSpec, str, WorldConfig]:
+    """(the spec, the world's name in the results, its WorldConfig): `spec` (default EpisodeSpec())
+    with the loose arguments given replacing its entries; a WorldConfig `world` is a custom world
+    ("custom") with the spec's penalty."""
+    spec = (spec or EpisodeSpec()).override(world=None if isinstance(world, WorldConfig) else world,
+                                            penalty=penalty, difficulty=difficulty)
     if isinstance(world, WorldConfig):
-        return "custom", world.with_penalty(penalty)
-    return str(world), world_preset(world, penalty)
+        return spec, "custom", world.with_penalty(spec.penalty)
+    return spec, spec.world, spec.world_config()
 
 
 def _check_uavs(uavs, max_uavs: int) -> tuple[int, ...]:
@@ -123,18 +146,19 @@ def _check_uavs(uavs, max_uavs: int) -> tuple[int, ...]:
     return counts
 
 
-def evaluate(policy: Policy, *, uavs=(2, 3, 4, 5, 6), episodes: int = 100, seed: int = 0, difficulty=DEFAULT_DIFFICULTY,
-             world=DEFAULT_WORLD, penalty: str = DEFAULT_PENALTY, batch_size: int = 256, recorder=None,
-             progress: bool = True) -> pd.DataFrame:
+def evaluate(policy: Policy, *, spec: EpisodeSpec | None = None, uavs=(2, 3, 4, 5, 6), episodes: int = 100,
+             seed: int = 0, difficulty=None, world=None, penalty: str | None = None, batch_size: int = 256,
+             recorder=None, progress: bool = True) -> pd.DataFrame:
     """Per-episode results (COLUMNS) of `policy` on episodes 0..episodes-1 of stream `seed`, per UAV count.
 
-    world: a preset name (WORLD_PRESETS) or a WorldConfig. recorder: None, an object with the
-    begin/step/end hooks (used for every UAV count; the caller closes it), or a factory
-    `recorder(uavs, metadata) -> object` called per UAV count (its object is closed here).
+    spec: the world, penalty and difficulty (default `EpisodeSpec()`); world, penalty and difficulty,
+    when given, replace its entries, and world may be a WorldConfig (a custom world). recorder: None,
+    an object with the begin/step/end hooks (used for every UAV count; the caller closes it), or a
+    factory `recorder(uavs, metadata) -> object` called per UAV count (its object is closed here).
     """
-    world_name, config = _world_config(world, penalty)
+    spec, world_name, config = _episode_world(spec, world, penalty, difficulty)
     counts = _check_uavs(uavs, config.max_uavs)
-    d = check_difficulty(difficulty)
+    d, penalty = spec.difficulty, spec.penalty
     if int(episodes) <= 0:
         raise ValueError(f"episodes={episodes} must be > 0")
     if int(batch_size) <= 0:

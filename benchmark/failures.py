@@ -124,17 +124,18 @@ def crash_records(traj: Trajectories) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=cols)
 
 
-def analyse(policy, *, uavs, episodes: int, seed: int, difficulty, world: str, penalty: str,
-            batch_size: int = 256) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """(per-episode results of `benchmark.evaluate.evaluate`, crash records with their UAV count)."""
+def analyse(policy, *, uavs, episodes: int, seed: int, spec=None, difficulty=None, world: str | None = None,
+            penalty: str | None = None, batch_size: int = 256) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """(per-episode results of `benchmark.evaluate.evaluate`, crash records with their UAV count);
+    spec, difficulty, world, penalty: the episodes, as `evaluate` takes them."""
     from .evaluate import evaluate
 
     frames = []
     results = []
     for n in uavs:
         traj = Trajectories()
-        results.append(evaluate(policy, uavs=(n,), episodes=episodes, seed=seed, difficulty=difficulty, world=world,
-                                penalty=penalty, batch_size=batch_size, recorder=traj, progress=False))
+        results.append(evaluate(policy, spec=spec, uavs=(n,), episodes=episodes, seed=seed, difficulty=difficulty,
+                                world=world, penalty=penalty, batch_size=batch_size, recorder=traj, progress=False))
         frames.append(crash_records(traj))
     return pd.concat(results, ignore_index=True), pd.concat(frames, ignore_index=True)
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import re
 
+from .env import EpisodeSpec, EpisodeSpecError
+
 DEVICES = ("auto", "cpu", "cuda", "cuda:N")
 """Device names a learned policy (and the trainer) accepts: auto = CUDA when available, else CPU."""
 
@@ -21,6 +23,16 @@ def check_at_least(*checks: tuple[str, int | None, int]) -> None:
     for flag, value, low in checks:
         if value is not None and value < low:
             raise ValueError(f"{flag}={value} must be >= {low}")
+
+
+def episode_spec(world: str | None = None, penalty: str | None = None, difficulty=None,
+                 base: EpisodeSpec | None = None) -> EpisodeSpec:
+    """The EpisodeSpec of --world, --penalty and --difficulty: `base` (default `EpisodeSpec()`) with
+    the flags given (not None) replacing its entries. A bad value's ValueError names its flag."""
+    try:
+        return (base or EpisodeSpec()).override(world=world, penalty=penalty, difficulty=difficulty)
+    except EpisodeSpecError as err:
+        raise ValueError(f"--{err.argument}: {err}") from None
 
 
 def check_uavs(uavs, max_uavs: int, flag: str = "--uavs") -> None:

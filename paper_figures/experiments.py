@@ -35,6 +35,8 @@ import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from benchmark.env.config import DEFAULT_WORLD, EpisodeSpec
+
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_RESULTS = Path("results")
 REGISTRY_NAME = "experiments.json"
@@ -158,6 +160,10 @@ class Entry:
         """An agent evaluated at another difficulty than it was trained at."""
         return self.training_difficulty != self.difficulty
 
+    def episode(self, world: str) -> EpisodeSpec:
+        """The entry's episodes in the experiment's `world`: its penalty and difficulty."""
+        return EpisodeSpec(world, self.penalty, self.difficulty)
+
     def checkpoint_path(self, results) -> Path | None:
         return resolve(self.checkpoint, results) if self.checkpoint else None
 
@@ -174,7 +180,7 @@ class Experiment:
     entries: tuple[Entry, ...]
     claims: tuple[dict, ...] = ()
     uavs: tuple[int, ...] = (2, 3, 4, 5, 6)
-    world: str = "paper"
+    world: str = DEFAULT_WORLD
     seed: int = 0
     episodes: int = 100
     figure: str = ""
@@ -293,7 +299,7 @@ def load_registry(path=None, results=DEFAULT_RESULTS) -> dict[str, Experiment]:
         out[name] = Experiment(name=name, title=str(spec.get("title", name)), source=str(spec.get("source", name)),
                                metrics=metrics, entries=entries, claims=claims,
                                uavs=tuple(int(n) for n in spec.get("uavs", defaults.get("uavs", (2, 3, 4, 5, 6)))),
-                               world=str(spec.get("world", defaults.get("world", "paper"))),
+                               world=str(spec.get("world", defaults.get("world", DEFAULT_WORLD))),
                                seed=int(spec.get("seed", defaults.get("seed", 0))),
                                episodes=int(spec.get("episodes", defaults.get("episodes", 100))),
                                figure=str(spec.get("figure", name)),
@@ -478,12 +484,12 @@ def evaluate_entry(entry: Entry, results, *, world: str, seed: int, episodes: in
                    device: str = "auto", batch_size: int = 256, progress: bool = False,
                    threads: int | None = DEFAULT_THREADS):
     """Per-episode DataFrame of one entry (checkpoint must exist); raises ValueError on a wrong checkpoint."""
-    from benchmark.env import world_preset
     if entry.needs_checkpoint:
         set_torch_threads(threads)
     from benchmark.evaluate import evaluate
     from suite.registry import make_policy
-    config = world_preset(world, entry.penalty)
+    spec = entry.episode(world)
+    config = spec.world_config()
     ckpt = entry.checkpoint_path(results) if entry.needs_checkpoint else None
     policy = make_policy(entry.policy, checkpoint=str(ckpt) if ckpt else None, device=device, world_config=config,
                          seed=seed, inner=entry.inner or "rtn", action_selection=entry.action_selection or None)
@@ -499,8 +505,8 @@ def evaluate_entry(entry: Entry, results, *, world: str, seed: int, episodes: in
         def recorder(n, metadata, _name=entry.name):
             return Recorder(rec_dir / f"{_name}_uavs{n}.mcap", {**metadata, "experiment": entry.experiment,
                                                                  "entry": _name})
-    df = evaluate(policy, uavs=uavs, episodes=episodes, seed=seed, difficulty=entry.difficulty, world=world,
-                  penalty=entry.penalty, batch_size=batch_size, recorder=recorder, progress=progress)
+    df = evaluate(policy, spec=spec, uavs=uavs, episodes=episodes, seed=seed, batch_size=batch_size,
+                  recorder=recorder, progress=progress)
     df.attrs["policy_info"] = policy_facts(policy.describe())
     return df
 

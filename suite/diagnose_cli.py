@@ -19,7 +19,7 @@ import json
 import sys
 
 from agents.diagnose import landing_probe
-from benchmark.env.config import DEFAULT_DIFFICULTY, DEFAULT_PENALTY, DEFAULT_WORLD
+from benchmark.env import EpisodeSpec
 
 __all__ = ["main_diagnose"]
 
@@ -56,7 +56,6 @@ def main_diagnose(argv=None) -> int:
 
     from agents.checkpoint import CheckpointError
     from agents.policy import RTNPolicy
-    from benchmark.env.config import world_preset
 
     torch.set_num_threads(max(1, args.threads))
     for path in args.checkpoints:
@@ -66,9 +65,9 @@ def main_diagnose(argv=None) -> int:
             print(f"error: {err}", file=sys.stderr)
             return 2
         cfg = policy.config
-        config = world_preset(cfg.get("world", DEFAULT_WORLD), cfg.get("penalty", DEFAULT_PENALTY))
-        rows = landing_probe(policy, config, episodes=args.episodes, uavs=args.uavs, times=args.times, seed=args.seed,
-                             difficulty=tuple(cfg.get("difficulty", DEFAULT_DIFFICULTY)))
+        spec = EpisodeSpec(**{k: cfg[k] for k in ("world", "penalty", "difficulty") if k in cfg})  # as trained
+        rows = landing_probe(policy, spec.world_config(), episodes=args.episodes, uavs=args.uavs, times=args.times,
+                             seed=args.seed, difficulty=spec.difficulty)
         info = {"checkpoint": path, "gradient_steps": policy.meta.get("gradient_steps")}
         if args.json:
             for r in rows:

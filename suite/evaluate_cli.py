@@ -9,10 +9,9 @@ import argparse
 import os
 from pathlib import Path
 
-from benchmark.env import PENALTIES, WORLD_PRESETS, world_preset
-from benchmark.env.config import DEFAULT_PENALTY, DEFAULT_WORLD, check_difficulty
+from benchmark.env import DEFAULT_DIFFICULTY, DEFAULT_PENALTY, DEFAULT_WORLD, PENALTIES, WORLD_PRESETS
 from benchmark.evaluate import evaluate, format_summary, summarize
-from benchmark.flags import DEVICES, check_at_least, check_device, check_uavs
+from benchmark.flags import DEVICES, check_at_least, check_device, check_uavs, episode_spec
 
 from .registry import POLICY_NAMES, make_policy
 
@@ -28,10 +27,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--uavs", type=int, nargs="+", default=[2, 3, 4, 5, 6], help="UAV counts (1..6)")
     p.add_argument("--episodes", type=int, default=100, help="episodes per UAV count (> 0)")
     p.add_argument("--seed", type=int, default=0, help="episode stream seed (>= 0)")
-    p.add_argument("--difficulty", type=int, nargs=2, default=[1, 1], metavar=("D_M", "D_T"),
-                   help="difficulty vector, entries in {1, 2}")
-    p.add_argument("--penalty", default=DEFAULT_PENALTY, help=f"landing-failure penalty: {', '.join(PENALTIES)}")
-    p.add_argument("--world", default=DEFAULT_WORLD, help=f"world preset: {', '.join(WORLD_PRESETS)}")
+    p.add_argument("--difficulty", type=int, nargs=2, default=None, metavar=("D_M", "D_T"),
+                   help="difficulty vector, entries in {1, 2} (default %s %s)" % DEFAULT_DIFFICULTY)
+    p.add_argument("--penalty", default=None,
+                   help=f"landing-failure penalty: {', '.join(PENALTIES)} (default {DEFAULT_PENALTY})")
+    p.add_argument("--world", default=None, help=f"world preset: {', '.join(WORLD_PRESETS)} (default {DEFAULT_WORLD})")
     p.add_argument("--device", default="auto", help=f"torch device for learned policies: {', '.join(DEVICES)}")
     p.add_argument("--batch-size", type=int, default=256, help="episodes run together (> 0)")
     p.add_argument("--out", default=None, help="per-episode CSV path (a <stem>_summary.csv is written beside it)")
@@ -66,19 +66,17 @@ def main_evaluate(argv=None) -> int:
             parser.error(f"--inner is an option of --policy half_energy_return, not of {args.policy}")
         _check_choice(parser, "--inner", args.inner, [n for n in POLICY_NAMES if n != "half_energy_return"])
     inner = args.inner or "rtn"
-    _check_choice(parser, "--penalty", args.penalty, PENALTIES)
-    _check_choice(parser, "--world", args.world, tuple(WORLD_PRESETS))
-    config = world_preset(args.world, args.penalty)
+    try:
+        spec = episode_spec(args.world, args.penalty, args.difficulty)
+    except ValueError as err:
+        parser.error(str(err))
+    config = spec.world_config()
     try:
         check_device(args.device)
         check_at_least(("--episodes", args.episodes, 1), ("--batch-size", args.batch_size, 1), ("--seed", args.seed, 0))
         check_uavs(args.uavs, config.max_uavs)
     except ValueError as err:
         parser.error(str(err))
-    try:
-        difficulty = check_difficulty(args.difficulty)
-    except ValueError as err:
-        parser.error(f"--difficulty: {err}")
     out = summary_out = None
     if args.out is not None:
         out = Path(args.out)
@@ -106,9 +104,8 @@ def main_evaluate(argv=None) -> int:
     except (ValueError, ImportError, OSError, RuntimeError) as err:  # RuntimeError: e.g. a bad checkpoint
         parser.error(f"--policy {args.policy}: {err}")
 
-    df = evaluate(policy, uavs=args.uavs, episodes=args.episodes, seed=args.seed, difficulty=difficulty,
-                  world=args.world, penalty=args.penalty, batch_size=args.batch_size, recorder=recorder,
-                  progress=not args.no_progress)
+    df = evaluate(policy, spec=spec, uavs=args.uavs, episodes=args.episodes, seed=args.seed,
+                  batch_size=args.batch_size, recorder=recorder, progress=not args.no_progress)
     summary = summarize(df)
     if out is not None:
         df.to_csv(out, index=False)

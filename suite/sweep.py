@@ -146,11 +146,9 @@ def _ints(flag: str, values, lo: int = 0, hi: int | None = None) -> list[int]:
 
 def _overrides(items) -> dict:
     """--set KEY=VALUE items (or a config file's {"key": value}) -> validated TrainConfig overrides."""
-    from dataclasses import fields
+    from agents.config import FIELD_NAMES, parse_field
 
-    from agents.config import TrainConfig, parse_field
-
-    names = sorted(f.name for f in fields(TrainConfig) if f.name not in RESERVED_FIELDS)
+    names = sorted(name for name in FIELD_NAMES if name not in RESERVED_FIELDS)
     pairs = []
     if isinstance(items, dict):
         pairs = list(items.items())
@@ -219,7 +217,7 @@ def resolve(args: argparse.Namespace) -> dict:
     --config file, the folder's sweep.json and the defaults. Raises SweepError naming the flag."""
     from agents.config import PRESETS, make_config
     from agents.processing import VARIANTS
-    from benchmark.env.config import PENALTIES, WORLD_PRESETS
+    from benchmark.env.config import DEFAULT_WORLD, PENALTIES, WORLD_PRESETS, EpisodeSpec
 
     given = {k: getattr(args, k) for k in CONFIG_KEYS if getattr(args, k, None) is not None}
     given.pop("config", None)
@@ -245,7 +243,7 @@ def resolve(args: argparse.Namespace) -> dict:
     preset = pick("preset", "cpu")[0]
     if preset not in PRESETS:
         raise SweepError(f"--preset={preset!r} is not valid; allowed values: {', '.join(PRESETS)}")
-    world = pick("world", "paper")[0]
+    world = pick("world", DEFAULT_WORLD)[0]
     if world not in WORLD_PRESETS:
         raise SweepError(f"--world={world!r} is not valid; allowed values: {', '.join(WORLD_PRESETS)}")
     steps = pick("steps", None)[0]
@@ -283,7 +281,7 @@ def resolve(args: argparse.Namespace) -> dict:
     if backend not in BACKENDS:
         raise SweepError(f"--backend={backend!r} is not valid; allowed values: {', '.join(BACKENDS)}")
     cpus = picked.get("cpus_per_run")
-    cpus = max(1, PRESETS[preset].threads) if cpus is None else _ints("--cpus-per-run", [cpus], lo=1)[0]
+    cpus = max(1, PRESETS[preset].speed.threads) if cpus is None else _ints("--cpus-per-run", [cpus], lo=1)[0]
     gpus = picked.get("gpus_per_run", 0)
     try:
         gpus = float(gpus)
@@ -308,7 +306,7 @@ def resolve(args: argparse.Namespace) -> dict:
     # --- cells: validate one full TrainConfig per cell now (fail fast, before any work) ------------
     def make_cell(v, p, d, s):
         try:
-            cfg = make_config(preset, variant=v, penalty=p, difficulty=tuple(d), seed=int(s), world=world,
+            cfg = make_config(preset, variant=v, episode=EpisodeSpec(world, p, tuple(d)), seed=int(s),
                               total_gradient_steps=steps, threads=cpus, device=device, **overrides)
         except (TypeError, ValueError) as err:
             raise SweepError(f"--set: {err}") from None
@@ -419,7 +417,7 @@ def _train_cell(cell: dict, run_dir: Path) -> tuple[str, int]:
         action = "training skipped (policy.pt exists)"
     elif checkpoint_paths(run_dir):
         step = checkpoint_paths(run_dir)[-1][0]
-        run.resume(run_dir, progress=False, device=cfg.device, threads=cfg.threads)
+        run.resume(run_dir, progress=False, device=cfg.device, threads=cfg.speed.threads)
         action = f"resumed from gradient step {step}"
     else:
         # A run killed before its first checkpoint holds nothing to resume: start it again (the
@@ -435,13 +433,14 @@ def _train_cell(cell: dict, run_dir: Path) -> tuple[str, int]:
 
 def _evaluate_cell(cell: dict, run_dir: Path, gradient_steps: int):
     """Per-episode results of the cell's policy.pt on its world, penalty and difficulty."""
+    from benchmark.env import EpisodeSpec
     from benchmark.evaluate import evaluate
     from suite.registry import make_policy
 
     ev = cell["evaluation"]
     policy = make_policy("rtn", checkpoint=str(run_dir / "policy.pt"), device=cell["device"])
-    df = evaluate(policy, uavs=ev["uavs"], episodes=ev["episodes"], seed=ev["seed"],
-                  difficulty=tuple(cell["difficulty"]), world=ev["world"], penalty=cell["penalty"], progress=False)
+    spec = EpisodeSpec(ev["world"], cell["penalty"], tuple(cell["difficulty"]))
+    df = evaluate(policy, spec=spec, uavs=ev["uavs"], episodes=ev["episodes"], seed=ev["seed"], progress=False)
     df = df.rename(columns={"seed": "eval_seed"})
     front = {"cell": cell["id"], "preset": cell["config"]["preset"], "variant": cell["variant"],
              "penalty": cell["penalty"], "difficulty": f"{cell['difficulty'][0]},{cell['difficulty'][1]}",

@@ -13,9 +13,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from agents.config import PRESETS, make_config
+from agents.config import PRESETS, make_config, with_overrides
 from agents.processing import VARIANTS
-from benchmark.env.config import PENALTIES, WORLD_PRESETS
+from benchmark.env.config import DEFAULT_DIFFICULTY, DEFAULT_PENALTY, DEFAULT_WORLD, PENALTIES, WORLD_PRESETS
 
 __all__ = ["main_train", "main_params", "build_train_parser"]
 
@@ -44,11 +44,11 @@ def build_train_parser() -> argparse.ArgumentParser:
     p.add_argument("--variant", type=_choice("variant", VARIANTS), default=None,
                    help=f"map processing: {', '.join(VARIANTS)} (default global_local+centering = RTN-Explorer)")
     p.add_argument("--penalty", type=_choice("penalty", PENALTIES), default=None,
-                   help=f"landing-failure penalty: {', '.join(PENALTIES)} (default shortest_path)")
+                   help=f"landing-failure penalty: {', '.join(PENALTIES)} (default {DEFAULT_PENALTY})")
     p.add_argument("--difficulty", type=int, nargs=2, metavar=("D_M", "D_T"), default=None,
-                   help="map-generator difficulty, entries in {1, 2} (default 1 1)")
+                   help="map-generator difficulty, entries in {1, 2} (default %s %s)" % DEFAULT_DIFFICULTY)
     p.add_argument("--world", type=_choice("world", tuple(WORLD_PRESETS)), default=None,
-                   help=f"world preset: {', '.join(WORLD_PRESETS)} (default paper)")
+                   help=f"world preset: {', '.join(WORLD_PRESETS)} (default {DEFAULT_WORLD})")
     p.add_argument("--seed", type=int, default=None, help="run seed (default 0)")
     p.add_argument("--device", default=None, help="auto (CUDA when available), cpu, cuda, cuda:N (default auto)")
     p.add_argument("--out", default=None, help="run folder (default runs/<timestamp>_<variant>_<penalty>)")
@@ -153,13 +153,14 @@ def main_train(argv=None) -> int:
         print(f"run folder: {out}")
         return 0
     try:
-        options = parse_overrides(args.overrides)
-        flags = dict(variant=args.variant, penalty=args.penalty,
-                     difficulty=tuple(args.difficulty) if args.difficulty else None, world=args.world,
-                     seed=args.seed, device=args.device, total_gradient_steps=args.steps, threads=args.threads,
-                     record_every=args.record_every)
-        options.update({k: v for k, v in flags.items() if v is not None})  # named flags win over --set
-        cfg = make_config(args.preset or "paper", **options)
+        from benchmark.flags import episode_spec
+
+        cfg = make_config(args.preset or "paper", **parse_overrides(args.overrides))
+        # one EpisodeSpec: the preset's with --set's entries, then the named flags' (they win over --set)
+        episode = episode_spec(args.world, args.penalty, args.difficulty, base=cfg.episode)
+        flags = dict(variant=args.variant, seed=args.seed, device=args.device, total_gradient_steps=args.steps,
+                     threads=args.threads, record_every=args.record_every)
+        cfg = with_overrides(cfg, episode=episode, **{k: v for k, v in flags.items() if v is not None})
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -157,7 +157,7 @@ def test_dry_run_prints_runs_and_cost_from_the_bench_file(tmp_path, capsys):
     from agents.config import make_config
     from agents.fast.kernels import resolve_precision
 
-    mode = f"{resolve_precision(make_config('cpu').precision)}_eager"  # the cpu preset here: eager, 1 thread
+    mode = f"{resolve_precision(make_config('cpu').speed.precision)}_eager"  # the cpu preset here: eager, 1 thread
     rate = bench["train_steps_per_s_by_mode"][mode]
     out = tmp_path / "s"
     assert sweep.main_sweep(["--dry-run", "--out", str(out), "--preset", "cpu"]) == 0

@@ -18,7 +18,7 @@ import pytest
 import torch
 from torch import nn
 
-from agents.config import PRESETS, TrainConfig, make_config
+from agents.config import PRESETS, TrainConfig, make_config, with_overrides
 from agents.policy import sample_actions, softmax_policy
 from agents.run_folder import EVAL_COLUMNS, METRICS_COLUMNS, TIMING_COLUMNS
 from agents.trainer import ddqn_target, soft_update_, td_loss
@@ -91,7 +91,7 @@ def _reference_gradient_step(t, b):
     cfg = t.cfg
     s, s2 = (views_to_float(v, cfg.variant, cfg.global_cell, energy_scale=t.energy_scale)
              for v in (b.views, b.next_views))
-    with autocast(t.device, cfg.precision):
+    with autocast(t.device, cfg.speed.precision):
         with torch.no_grad():
             q_next_online = mask_unavailable(t.online(s2, b.next_energy).float(), b.next_land_ok)
             y = ddqn_target(b.reward, b.done, q_next_online, t.target(s2, b.next_energy).float(),
@@ -176,8 +176,9 @@ def test_paper_preset_is_spec_section_10():
     p = PRESETS["paper"]
     assert (p.gamma, p.tau, p.lr, p.amsgrad, p.buffer_size, p.batch_size) == (0.95, 0.005, 3e-5, True, 50_000, 128)
     assert (p.total_gradient_steps, p.temperature, p.prefill_fraction) == (3_000_000, 0.1, 0.5)
-    assert (p.gradient_steps_per_env_step, p.num_envs, p.precision, p.compile) == (1.0, 1, "fp32", False)
-    assert (p.variant, p.penalty, p.difficulty, p.world) == ("global_local+centering", "shortest_path", (1, 1), "paper")
+    assert (p.gradient_steps_per_env_step, p.num_envs, p.speed.precision, p.speed.compile) == (1.0, 1, "fp32", False)
+    assert (p.variant, p.episode.penalty, p.episode.difficulty, p.episode.world) == (
+        "global_local+centering", "shortest_path", (1, 1), "paper")
     assert (p.global_cell, p.local_size) == (3, 17)
 
 
@@ -207,7 +208,7 @@ def test_learning_rate_schedule_falls_geometrically_and_reaches_adam():
     with pytest.raises(ValueError, match="lr_final"):
         replace(c, lr_final=-1.0)
     with pytest.raises(ValueError, match="compile"):
-        replace(c, compile=True)
+        with_overrides(c, compile=True)
     cfg = make_config("smoke", world="tight", buffer_size=400, batch_size=16, lr=1e-3, lr_final=1e-5,
                       lr_decay_start=0, lr_decay_steps=2)
     t = Trainer(cfg, None, progress=False)
@@ -223,7 +224,8 @@ def test_learning_rate_schedule_falls_geometrically_and_reaches_adam():
 def test_presets_take_orthogonal_options_and_reject_unknown_names():
     for name in PRESETS:
         c = make_config(name, variant="centering", penalty="manhattan", difficulty=(2, 1), world="tight")
-        assert (c.preset, c.variant, c.penalty, c.difficulty, c.world) == (name, "centering", "manhattan", (2, 1), "tight")
+        assert (c.preset, c.variant, c.episode.penalty, c.episode.difficulty, c.episode.world) == (
+            name, "centering", "manhattan", (2, 1), "tight")
     with pytest.raises(ValueError, match="global_local\\+centering"):
         make_config("paper", variant="nope")
     with pytest.raises(ValueError, match="smoke"):
@@ -590,7 +592,8 @@ def test_in_training_evaluation_runs_each_action_selection_on_the_validation_str
     VectorEnv of the same stream plays; an eval.csv written before the column existed is migrated
     (its rows were greedy evaluations)."""
     from agents.run_folder import _append_csv
-    from agents.trainer import Trainer, evaluate
+    from agents.trainer import Trainer
+    from benchmark.evaluate import evaluate_pooled
     from benchmark.env import VectorEnv, observe
     from benchmark.env.metrics import episode_metrics
 
@@ -602,12 +605,12 @@ def test_in_training_evaluation_runs_each_action_selection_on_the_validation_str
     assert [r["action_selection"] for r in rows] == ["greedy", "softmax:0.1"] and first["action_selection"] == "greedy"
     # the same episodes as a VectorEnv of the validation stream, one environment per episode
     seed = cfg.seed + cfg.eval_seed_offset
-    env = VectorEnv(3, t.world, seed=seed, difficulty=cfg.difficulty, num_uavs=None, stride=1, auto_reset=False)
+    env = VectorEnv(3, t.world, seed=seed, difficulty=cfg.episode.difficulty, num_uavs=None, stride=1, auto_reset=False)
     state, pol = env.reset(), t.policy()
     while not state.done.all():
         state, _, _ = env.step(pol.act(state, observe(state, t.world)))
     m = episode_metrics(state)
-    res = evaluate(t.policy(), t.world, cfg.difficulty, 3, seed)
+    res = evaluate_pooled(t.policy(), t.world, cfg.episode.difficulty, 3, seed)
     assert res["exploration_rate"] == pytest.approx(float(np.mean(m["exploration_rate"])), abs=1e-12)
     assert res["returned"] == int(m["returned"].sum()) and float(rows[0]["exploration_rate"]) == pytest.approx(
         res["exploration_rate"], abs=1e-9)

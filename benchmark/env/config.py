@@ -1,6 +1,7 @@
 """Configuration of the world: every constant of docs/spec.md §1–§7 is a named field here.
 
-Presets are named instances (`WORLD_PRESETS`); experiments take the preset name as an option.
+Presets are named instances (`WORLD_PRESETS`); experiments take the preset name as an option. An
+experiment's problem (world preset, landing-failure penalty, difficulty) travels as one `EpisodeSpec`.
 """
 from __future__ import annotations
 
@@ -136,3 +137,51 @@ def world_preset(name: str, penalty: str | None = None) -> WorldConfig:
     check_choice("world", name, tuple(WORLD_PRESETS))
     cfg = WORLD_PRESETS[name]
     return cfg.with_penalty(penalty) if penalty is not None else cfg
+
+
+class EpisodeSpecError(ValueError):
+    """An invalid `EpisodeSpec` argument; `argument` names it (world, penalty or difficulty)."""
+
+    def __init__(self, argument: str, message: str):
+        super().__init__(message)
+        self.argument = argument
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    """The problem an experiment poses: which world, which landing-failure penalty, which maps.
+
+    Built once (from the command line, a config or a registry entry) and handed down whole; validated
+    here. `world_config()` is the `WorldConfig` the episodes run in."""
+
+    world: str = DEFAULT_WORLD
+    """World preset, a key of WORLD_PRESETS (energy budget, team sizes, map size)."""
+    penalty: str = DEFAULT_PENALTY
+    """Landing-failure penalty variant of Fig. 4, one of PENALTIES."""
+    difficulty: tuple[int, int] = DEFAULT_DIFFICULTY
+    """Map-generator difficulty (d_m obstacle level, d_t landing-zone level), entries in DIFFICULTY_LEVELS."""
+
+    def __post_init__(self):
+        for argument, allowed in (("world", tuple(WORLD_PRESETS)), ("penalty", PENALTIES)):
+            try:
+                check_choice(argument, getattr(self, argument), allowed)
+            except ValueError as err:
+                raise EpisodeSpecError(argument, str(err)) from None
+        try:
+            difficulty = check_difficulty(self.difficulty)
+        except ValueError as err:
+            raise EpisodeSpecError("difficulty", str(err)) from None
+        object.__setattr__(self, "difficulty", difficulty)
+
+    def world_config(self) -> WorldConfig:
+        """The world preset with this penalty."""
+        return world_preset(self.world, self.penalty)
+
+    def override(self, world: str | None = None, penalty: str | None = None, difficulty=None) -> "EpisodeSpec":
+        """This spec with the given entries replaced (None keeps an entry), validated."""
+        given = {"world": world, "penalty": penalty, "difficulty": difficulty}
+        return replace(self, **{k: v for k, v in given.items() if v is not None})
+
+    def to_dict(self) -> dict:
+        """{"world", "penalty", "difficulty" (a list)}: JSON-able."""
+        return {"world": self.world, "penalty": self.penalty, "difficulty": list(self.difficulty)}
