@@ -411,6 +411,28 @@ buffer with uniform random actions, the action mask of Eq. 5, the network, the p
 (The first `cpu` agents, trained before `action_mask` existed, chose among all six actions: their
 configs read action_mask = False.)"""
 
+CPU_ANNEAL = with_overrides(
+    CPU,
+    preset="cpu_anneal",
+    total_gradient_steps=220_000,
+    temperature_final=0.01,
+    temperature_decay_start=200_000,
+    temperature_decay_steps=15_000,
+    lr_final=1e-5,
+    lr_decay_start=200_000,
+    lr_decay_steps=20_000,
+)
+"""`cpu_anneal`: `cpu`, then 20,000 gradient steps more in which the behaviour policy's beta falls
+geometrically 0.1 -> 0.01 (over the first 15,000) and Adam's learning rate 1e-4 -> 1e-5 (over all
+20,000), so that the agent meets and pays for its own near-greedy loops while the late updates average
+out the minibatch noise in Q. Differences from `cpu`: total_gradient_steps 220,000; temperature_final,
+temperature_decay_start, temperature_decay_steps; lr_final, lr_decay_start, lr_decay_steps. The best
+recipe of results/recipe/recipe.md (candidate `lrdecay`: the committed `cpu` agent continued this way,
+two training seeds): greedy loops in 7.3 and 2.9 % of the UAVs against `cpu`'s 14.8 %, on the
+validation stream. Not yet the recipe the greedy targets ask for (loops under 1 %), and not yet run
+from scratch: there the replay buffer and Adam carry over at step 200,000, where the continuations
+restarted them."""
+
 SMOKE = with_overrides(
     PAPER,
     preset="smoke",
@@ -436,7 +458,7 @@ environment step (2 per collection step), lr 1e-4, fp32 eager, 1 thread, a check
 gradient steps, a metrics row every 50, a 2-episode greedy evaluation at the end. It exercises every
 code path, not learning."""
 
-PRESETS: dict[str, TrainConfig] = {"paper": PAPER, "cpu": CPU, "smoke": SMOKE}
+PRESETS: dict[str, TrainConfig] = {"paper": PAPER, "cpu": CPU, "cpu_anneal": CPU_ANNEAL, "smoke": SMOKE}
 
 FIELD_NAMES: tuple[str, ...] = tuple(PAPER.to_dict())
 """The names a user types for a config's values (`--set NAME=VALUE`, a sweep's "set"): every

@@ -182,6 +182,17 @@ def test_paper_preset_is_spec_section_10():
     assert (p.global_cell, p.local_size) == (3, 17)
 
 
+def test_cpu_anneal_is_cpu_with_the_two_schedules_at_its_end():
+    """cpu_anneal differs from cpu in its length and the two schedules only, both starting at cpu's end."""
+    cpu, ann = PRESETS["cpu"].to_dict(), PRESETS["cpu_anneal"].to_dict()
+    changed = {k for k in cpu if cpu[k] != ann[k]}
+    assert changed == {"preset", "total_gradient_steps", "temperature_final", "temperature_decay_start",
+                       "temperature_decay_steps", "lr_final", "lr_decay_start", "lr_decay_steps"}
+    c = PRESETS["cpu_anneal"]
+    assert (c.temperature_at(200_000), c.lr_at(200_000)) == (0.1, 1e-4)
+    assert c.temperature_at(215_000) == pytest.approx(0.01) and c.lr_at(220_000) == pytest.approx(1e-5)
+
+
 def test_temperature_schedule_falls_geometrically_between_its_steps():
     """beta(t): constant by default; 0.1 -> 0.01 over steps 100..300 gives 0.1 up to 100, sqrt(0.1 * 0.01)
     halfway (200), 0.01 from 300 on; a step change without a length; negative fields refused."""
