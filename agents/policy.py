@@ -32,7 +32,7 @@ __all__ = ["RTNPolicy", "resolve_device", "autocast", "pack_active", "landing_av
 
 
 def world_energy_scale(world) -> int:
-    """The integer divisor of energies in a world's observations (450 for `paper`, 200 for `tight`).
+    """The integer divisor of energies in a world's observations (`WorldConfig.energy_norm`: 450 in every preset).
 
     The exact integer storage path needs the energy channel to be a multiple of 1/scale."""
     scale = float(world.energy_scale)
@@ -317,6 +317,7 @@ class RTNPolicy:
             "gradient_steps": self.meta.get("gradient_steps"),
             "checkpoint_sha256": self.meta.get("checkpoint_sha256"),
             "action_selection": str(self.action_selection),
+            "energy_scale": self.energy_scale,  # the divisor of energies it expects in observations
             "seed": self.seed,
             "precision": self.precision,
             "kernels": kernels().to_dict() if self.device.type == "cpu" else {"device": str(self.device)},

@@ -13,6 +13,11 @@
 #                                      train every agent of the experiment that has no checkpoint yet
 #                                      (PRESET=cpu) into runs/<experiment>/<entry>, then export the inference
 #                                      checkpoint + run record to results/checkpoints/<experiment>/<entry>/
+#   make fig-energy                    the energy-budget sweep (results/energy/sweep.json): every entry at initial
+#                                      energies [b, b+50], b = 100..400, 2 and 4 UAVs, 50 episodes of seed
+#                                      3,000,000 -> results/energy/energy_sweep.csv, then paper_figures/fig_energy.png/.pdf
+#                                      from that CSV alone; ENERGY_EPISODES=N, REUSE=1, JOBS, THREADS as above
+#   make train-fig-energy              train the sweep's agent at the tight budget (world tight, energy 150-200)
 #   make thresholds                    results/thresholds.csv from the full evaluation (N_CI=10 episodes)
 #   make check-thresholds              CI: shipped checkpoints + frontier on N_CI seeded episodes; fails on a
 #                                      shortfall
@@ -67,11 +72,16 @@ $(eval $(call pf_agent,table2,no_action_mask,global_local+centering,shortest_pat
 $(foreach p,$(PF_FIG4_AGENTS),$(eval $(call pf_agent,fig4,$(p),global_local+centering,$(p),1 1,fp32)))
 $(foreach d,$(PF_FIG5_AGENTS),$(eval $(call pf_agent,fig5,$(d),global_local+centering,shortest_path,$(subst _, ,$(patsubst d%,%,$(d))),fp32)))
 
-.PHONY: table2 fig3 fig4 fig5 fig3-5 reproduce results-index thresholds check-thresholds train-table2 train-fig4 train-fig5
+# The energy-budget sweep's agent trained where the budget binds (results/energy/sweep.json, entry rtn_tight).
+$(eval $(call pf_agent,energy,tight,global_local+centering,shortest_path,1 1,fp32,--world tight))
+
+.PHONY: table2 fig3 fig4 fig5 fig3-5 reproduce results-index thresholds check-thresholds train-table2 train-fig4 train-fig5 \
+	fig-energy train-fig-energy
 
 train-table2: $(STAMP) $(foreach v,$(PF_TABLE2_AGENTS) no_action_mask,$(RESULTS)/checkpoints/table2/$(v)/agent.pt)
 train-fig4: $(STAMP) $(PF_RTN) $(foreach p,$(PF_FIG4_AGENTS),$(RESULTS)/checkpoints/fig4/$(p)/agent.pt)
 train-fig5: $(STAMP) $(PF_RTN) $(foreach d,$(PF_FIG5_AGENTS),$(RESULTS)/checkpoints/fig5/$(d)/agent.pt)
+train-fig-energy: $(STAMP) $(PF_RTN) $(RESULTS)/checkpoints/energy/tight/agent.pt
 
 # ---- stage 1 + stage 2 ----------------------------------------------------------------------------
 PF_RECORD_FLAG = $(if $(filter 1 yes true,$(RECORD)),--record)
@@ -92,6 +102,13 @@ fig3-5: $(STAMP)
 reproduce: $(STAMP)
 	$(PF_EVALUATE) table2 fig3 fig4 fig5
 	$(PF) report table2 fig3 fig4 fig5 --results $(RESULTS)
+
+# ---- the energy-budget sweep: stage 1 (results/energy/) then stage 2 (the figure, from energy_sweep.csv alone) ----
+ENERGY_EPISODES ?=
+fig-energy: $(STAMP)
+	$(PF) energy-sweep $(if $(ENERGY_EPISODES),--episodes $(ENERGY_EPISODES)) --threads $(THREADS) --jobs $(JOBS) \
+		--results $(RESULTS) --progress $(PF_REUSE_FLAG)
+	$(PF) fig-energy --results $(RESULTS)
 
 # ---- results/README.md: the published agents and bench files, generated from results/ -----------------
 results-index: $(STAMP)

@@ -5,6 +5,10 @@
     thresholds derive [--episodes n_ci]                             results/thresholds.csv
     thresholds check [--episodes n_ci] [--policies ...] [--policy P --judge-as Q]
     kernel-paths EXPERIMENT|all [--path P]                         differences to another kernel path's tables
+    energy-sweep [--budgets B ...] [--uavs N ...] [--episodes N]    the energy-budget sweep, stage 1:
+                                                                    results/energy/episodes/*.csv, energy_sweep.csv
+    fig-energy                                                      its stage 2: paper_figures/fig_energy.png/.pdf
+                                                                    from results/energy/energy_sweep.csv alone
     list                                                            the registry and what exists
 
 Every command takes --results DIR (default ./results) and --registry FILE (default
@@ -98,6 +102,35 @@ def _parser() -> argparse.ArgumentParser:
     ri.add_argument("--check", action="store_true", help="only compare; exit 1 when results/README.md is stale")
     _common(ri)
 
+    es = sub.add_parser("energy-sweep", help="the energy-budget sweep, stage 1: every entry of "
+                                             "results/energy/sweep.json at every budget -> results/energy/")
+    es.add_argument("--budgets", type=int, nargs="+", default=None, metavar="B",
+                    help="initial energies [B, B+50] (default: the spec's, 100 150 200 250 300 400)")
+    es.add_argument("--uavs", type=int, nargs="+", default=None, help="UAV counts (default: the spec's, 2 4)")
+    es.add_argument("--episodes", type=int, default=None, help="episodes per cell (default: the spec's, 50)")
+    es.add_argument("--seed", type=int, default=None, help="episode stream seed (default: the spec's, 3000000)")
+    es.add_argument("--policies", nargs="+", default=None, choices=POLICY_NAMES, help="only entries of these policies")
+    es.add_argument("--entries", nargs="+", default=None, help="only these entries")
+    es.add_argument("--spec", default=None, help="sweep spec (default <results>/energy/sweep.json, else the "
+                                                 "repository's)")
+    es.add_argument("--device", default="auto", help="torch device of the RTN (auto, cpu, cuda)")
+    es.add_argument("--batch-size", type=int, default=256, help="episodes run together")
+    es.add_argument("--threads", type=int, default=DEFAULT_THREADS,
+                    help=f"torch threads of the RTN per process (default {DEFAULT_THREADS}; 0 = torch's default)")
+    es.add_argument("--jobs", type=int, default=1, help="worker processes: the (entry, budget, UAV count) cells run "
+                                                        "in parallel (default 1)")
+    es.add_argument("--reuse", action="store_true", help="keep an entry whose saved table has the same key instead "
+                                                         "of evaluating it again (the default)")
+    es.add_argument("--progress", action="store_true", help="progress bars (with --jobs 1)")
+    _common(es)
+
+    fe = sub.add_parser("fig-energy", help="the energy-budget sweep, stage 2: the figure from "
+                                           "results/energy/energy_sweep.csv alone")
+    fe.add_argument("--csv", default=None, help="the sweep's summary (default <results>/energy/energy_sweep.csv)")
+    fe.add_argument("--figures", default=None,
+                    help="figure folder (default paper_figures/ with the default --results, else <results>/figures)")
+    _common(fe)
+
     ls = sub.add_parser("list", help="the registry: entries, checkpoints and what exists")
     ls.add_argument("--json", action="store_true")
     _common(ls)
@@ -134,6 +167,26 @@ def main(argv=None) -> int:
             path, current = write(args.results, check=args.check)
             print(f"{path} is {'current' if current else ('stale' if args.check else 'written')}")
             return 1 if args.check and not current else 0
+        if args.command == "energy-sweep":
+            from .energy import run_sweep
+            rep = run_sweep(args.results, spec=args.spec, budgets=args.budgets, uavs=args.uavs,
+                            episodes=args.episodes, seed=args.seed, policies=args.policies, entries=args.entries,
+                            device=args.device, batch_size=args.batch_size, threads=args.threads, jobs=args.jobs,
+                            reuse=args.reuse, progress=args.progress)
+            print(f"fig-energy: evaluated {len(rep['evaluated'])}, reused {len(rep['reused'])}, missing "
+                  f"{len(rep['missing'])} ({', '.join(rep['missing']) or '-'}), failed {len(rep['failed'])}"
+                  f"{' (' + ', '.join(rep['failed']) + ')' if rep['failed'] else ''}; "
+                  f"{rep['seconds']['total']:.1f} s; wrote {rep['summary']}")
+            return 1 if rep["failed"] else 0
+        if args.command == "fig-energy":
+            from .energy_figure import draw
+            from .energy import summary_path
+            csv_path = Path(args.csv) if args.csv else summary_path(args.results)
+            if not csv_path.is_file():
+                raise RegistryError(f"no {csv_path}; run python -m paper_figures energy-sweep (make fig-energy) first")
+            for path in draw(csv_path, _figures_dir(args)):
+                print(f"wrote {path}")
+            return 0
         registry = load_registry(args.registry, args.results)
         if args.command == "list":
             return _list(registry, args)

@@ -22,6 +22,7 @@ FOLDERS = {
     "fig3": "Fig. 3: per-episode CSVs, `summary.csv`, `fig3.md` (`make fig3`).",
     "fig4": "Fig. 4: the four landing-failure penalties (`make fig4`).",
     "fig5": "Fig. 5: training and evaluation difficulties (`make fig5`).",
+    "energy": "The energy-budget sweep (`make fig-energy`, spec `sweep.json`): per-episode CSVs, `energy_sweep.csv`.",
     "tight": "The baselines in the `tight` world (energy 150-200): `python -m benchmark evaluate --world tight`.",
     "checkpoints": "The published agents the tables evaluate (listed below), each with its run record.",
     "runs": "Training state kept to continue a run (`python -m benchmark train --resume`).",

@@ -64,6 +64,7 @@ def test_describe(checkpoint):
     assert d["name"] == "rtn" and d["variant"] == "global_local+centering"
     assert d["penalty"] == "euclidean" and d["difficulty"] == [2, 1] and d["preset"] == "smoke"
     assert d["gradient_steps"] == 3 and d["checkpoint_sha256"] == file_sha256(path)
+    assert d["energy_scale"] == 450  # the divisor of energies it reads: the training world's energy_norm
 
 
 def test_from_run_folder_and_sampling_mode(checkpoint):

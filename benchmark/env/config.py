@@ -123,11 +123,21 @@ class WorldConfig:
         """The same world with another landing-failure penalty (validated)."""
         return replace(self, reward=replace(self.reward, penalty=penalty))
 
+    def with_energy_budget(self, low: int) -> "WorldConfig":
+        """The same world with initial energies drawn in [low, low + w], w the width of this world's
+        `energy_range` (50 in the paper's), and the same `energy_norm`: a network trained in this world
+        reads the energies of the new one on its own scale. With equal widths, episode i of a seed stream
+        has the same map, starts and energy offsets in both worlds (`sample_episodes`)."""
+        width = int(self.energy_range[1]) - int(self.energy_range[0])
+        return replace(self, energy_range=(int(low), int(low) + width))
+
+
+_PAPER = WorldConfig()
 
 WORLD_PRESETS: dict[str, WorldConfig] = {
-    "paper": WorldConfig(),
+    "paper": _PAPER,
     # A regime where the budget binds: a team cannot cover the map without planning its return. [choice]
-    "tight": WorldConfig(energy_range=(150, 200)),
+    "tight": _PAPER.with_energy_budget(150),  # energy 150-200, the paper's energy_norm (450)
 }
 
 
