@@ -31,14 +31,13 @@ paper_figures/fig_energy.png/.pdf from energy_sweep.csv alone.
 """
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 from .experiments import (DEFAULT_RESULTS, DEFAULT_THREADS, REPO, Entry, RegistryError, _check_trained_for, _entry,
                           _same_key, atomic_write_text, check_run_args, dumps, file_sha256, log, policy_facts,
-                          read_missing, set_torch_threads, with_action_selections, write_missing)
+                          read_missing, read_spec_json, set_torch_threads, with_action_selections, write_missing)
 
 FOLDER = "energy"
 """The sweep's folder under the results folder (and its name in missing.json)."""
@@ -113,12 +112,7 @@ def load_sweep(path=None, results=DEFAULT_RESULTS) -> Sweep:
     from benchmark.env import WORLD_PRESETS
     from benchmark.env.config import check_difficulty
     path = spec_path(results, path)
-    try:
-        raw = json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise RegistryError(f"no energy sweep spec at {path}") from None
-    except ValueError as err:
-        raise RegistryError(f"energy sweep spec {path} is not valid JSON: {err}") from None
+    raw = read_spec_json(path, "energy sweep spec")
     where = f"energy sweep spec {path}"
     try:
         difficulty = check_difficulty(raw.get("difficulty", [1, 1]))

@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from .figures import FIGURES_DIR, PALETTE, RC, _save, _wrap
+from .figures import FIGURES_DIR, PALETTE, RC, _wrap, save_png_pdf
 
 FIGURE = "fig_energy"
 METRICS = (("exploration", "Exploration rate (%)"), ("return", "Return rate (%)"))
@@ -124,10 +124,5 @@ def draw(csv_path, figures_dir=None) -> list[Path]:
         rows_legend = math.ceil(len(handles) / 2)
         bottom = 0.1 + 0.032 * rows_legend
         fig.subplots_adjust(left=0.08, right=0.98, bottom=bottom, top=0.9, hspace=0.28, wspace=0.08)
-        paths = [out_dir / f"{FIGURE}.png", out_dir / f"{FIGURE}.pdf"]
-        try:
-            _save(fig, paths[0], "png")
-            _save(fig, paths[1], "pdf")
-        finally:
-            plt.close(fig)
+        paths = save_png_pdf(plt, fig, out_dir, FIGURE)
     return paths

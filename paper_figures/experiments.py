@@ -266,15 +266,21 @@ def with_action_selections(entries: tuple[Entry, ...], selections) -> tuple[Entr
     return tuple(out)
 
 
+def read_spec_json(path, what: str) -> dict:
+    """The JSON object of `path`; a RegistryError naming `what` (e.g. "experiment registry") when it is
+    missing or not valid JSON."""
+    try:
+        return json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise RegistryError(f"no {what} at {path}") from None
+    except ValueError as err:
+        raise RegistryError(f"{what} {path} is not valid JSON: {err}") from None
+
+
 def load_registry(path=None, results=DEFAULT_RESULTS) -> dict[str, Experiment]:
     """Experiments of the registry file (see registry_path), in file order."""
     path = registry_path(results, path)
-    try:
-        raw = json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise RegistryError(f"no experiment registry at {path}") from None
-    except ValueError as err:
-        raise RegistryError(f"experiment registry {path} is not valid JSON: {err}") from None
+    raw = read_spec_json(path, "experiment registry")
     defaults = raw.get("defaults", {})
     out = {}
     for name, spec in raw.get("experiments", {}).items():

@@ -251,6 +251,17 @@ def _figure_fig5(plt, experiment, rows, info, claims):
     return fig
 
 
+def save_png_pdf(plt, fig, out_dir: Path, stem: str) -> list[Path]:
+    """Write `fig` to out_dir/stem.png and out_dir/stem.pdf (atomically, fixed metadata) and close it."""
+    paths = [out_dir / f"{stem}.png", out_dir / f"{stem}.pdf"]
+    try:
+        _save(fig, paths[0], "png")
+        _save(fig, paths[1], "pdf")
+    finally:
+        plt.close(fig)
+    return paths
+
+
 def _save(fig, path: Path, fmt: str) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -282,10 +293,5 @@ def draw(experiment: Experiment, rows, info, claims, figures_dir=None) -> list[P
         else:
             fig = _figure_table2(plt, experiment, rows, info, claims)
         fig.suptitle(experiment.title, fontsize=9)
-        paths = [out_dir / f"{kind}.png", out_dir / f"{kind}.pdf"]
-        try:
-            _save(fig, paths[0], "png")
-            _save(fig, paths[1], "pdf")
-        finally:
-            plt.close(fig)
+        paths = save_png_pdf(plt, fig, out_dir, kind)
     return paths
