@@ -19,8 +19,8 @@
 #                                      from that CSV alone; ENERGY_EPISODES=N, REUSE=1, JOBS, THREADS as above
 #   make train-fig-energy              train the sweep's agent at the tight budget (world tight, energy 150-200)
 #   make thresholds                    results/thresholds.csv from the full evaluation (N_CI=10 episodes)
-#   make check-thresholds              CI: shipped checkpoints + frontier on N_CI seeded episodes; fails on a
-#                                      shortfall
+#   make check-thresholds              CI: shipped checkpoints + frontier on N_CI seeded episodes (JOBS worker
+#                                      processes); fails on a shortfall
 
 EPISODES ?= 100
 SEED ?= 0
@@ -119,4 +119,4 @@ thresholds: $(STAMP)
 	$(PF) thresholds derive --episodes $(N_CI) --results $(RESULTS)
 
 check-thresholds: $(STAMP)
-	$(PF) thresholds check --threads $(THREADS) --results $(RESULTS)
+	$(PF) thresholds check --threads $(THREADS) --jobs $(JOBS) --results $(RESULTS)

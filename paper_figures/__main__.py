@@ -87,6 +87,8 @@ def _parser() -> argparse.ArgumentParser:
     ck.add_argument("--device", default="cpu", help="torch device of the RTN (default cpu)")
     ck.add_argument("--threads", type=int, default=DEFAULT_THREADS,
                     help=f"torch threads of the RTN (default {DEFAULT_THREADS}; 0 = torch's default)")
+    ck.add_argument("--jobs", type=int, default=1,
+                    help="worker processes: the evaluations (a learned entry's UAV counts apart) run in parallel")
     ck.add_argument("--out", default=None, help="also write the check table as CSV here")
     ck.add_argument("--progress", action="store_true")
     _common(ck)
@@ -160,7 +162,7 @@ def main(argv=None) -> int:
             code, _ = th.check(args.results, thresholds=args.thresholds, n_ci=args.episodes, seed=args.seed,
                                policies=args.policies, judge_as=args.judge_as, policy=args.policy,
                                registry=args.registry, device=args.device, out=args.out, progress=args.progress,
-                               threads=args.threads)
+                               threads=args.threads, jobs=args.jobs)
             return code
         if args.command == "results-index":
             from .results_index import write

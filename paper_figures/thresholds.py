@@ -177,12 +177,57 @@ def _table(rows, columns) -> str:
     return "\n".join("  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip() for row in text)
 
 
+def _evaluate_jobs(jobs: list[dict], seeds, results, *, n_ci: int, device: str, progress: bool, threads,
+                   workers: int) -> dict:
+    """{(job index, seed): per-episode table of the job's UAV counts}. With workers > 1 a learned policy's
+    UAV counts are separate tasks (its episodes do not depend on what ran before); a baseline's counts
+    stay one task, in order (its random draws may come from one Generator)."""
+    def describe(entry, uavs, s):
+        return (f"{entry.policy} (penalty {entry.penalty}, difficulty [{entry.difficulty_text}]"
+                f"{', ' + entry.checkpoint if entry.needs_checkpoint else ''}) on {n_ci} episodes x UAVs "
+                f"{list(uavs)}, seed {s}")
+
+    tasks = []
+    for i, job in enumerate(jobs):
+        uavs = sorted(job["uavs"])
+        for s in seeds:
+            if workers > 1 and job["entry"].needs_checkpoint:
+                tasks += [(i, s, (n,)) for n in sorted(uavs, reverse=True)]
+            else:
+                tasks.append((i, s, tuple(uavs)))
+    parts: dict[tuple, list] = {}
+    if workers <= 1:
+        for i, s, counts in tasks:
+            entry = jobs[i]["entry"]
+            log(f"[check] evaluate {describe(entry, counts, s)}")
+            parts[i, s] = [(counts, evaluate_entry(entry, results, world=jobs[i]["world"], seed=s, episodes=n_ci,
+                                                   uavs=counts, device=device, progress=progress, threads=threads))]
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        from .experiments import _shard
+        log(f"[check] {len(tasks)} evaluations on {workers} worker processes")
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+            futures = {pool.submit(_shard, jobs[i]["entry"], str(results), jobs[i]["world"], s, n_ci, counts, device,
+                                   256, threads): (i, s, counts) for i, s, counts in tasks}
+            for future in as_completed(futures):
+                i, s, counts = futures[future]
+                parts.setdefault((i, s), []).append((counts, future.result()[0]))
+                log(f"[check] done: {describe(jobs[i]['entry'], counts, s)}")
+    return {k: pd.concat([df for _, df in sorted(v, key=lambda p: p[0])], ignore_index=True) for k, v in parts.items()}
+
+
 def check(results=DEFAULT_RESULTS, *, thresholds=None, n_ci: int | None = None, seed: int | None = None,
           policies=None, judge_as: str | None = None, policy: str | None = None, registry=None, device: str = "cpu",
-          out=None, progress: bool = False, stream=None, threads: int | None = DEFAULT_THREADS) -> tuple[int, list[dict]]:
+          out=None, progress: bool = False, stream=None, threads: int | None = DEFAULT_THREADS,
+          jobs: int = 1) -> tuple[int, list[dict]]:
     """(exit code, check rows). Exit 0 when every checked row meets its threshold, 1 when some fell
-    short, 2 when nothing could be checked (no thresholds file, no rows selected, n_ci mismatch)."""
+    short, 2 when nothing could be checked (no thresholds file, no rows selected, n_ci mismatch).
+    jobs > 1: the evaluations run in that many worker processes (the same numbers as jobs=1)."""
     check_run_args(episodes=n_ci, seed=seed, device=device, threads=threads)
+    if int(jobs) < 1:
+        raise ValueError(f"--jobs={jobs} must be >= 1")
     stream = stream or sys.stdout
     results = Path(results)
     tpath = Path(thresholds) if thresholds is not None else thresholds_path(results)
@@ -217,7 +262,7 @@ def check(results=DEFAULT_RESULTS, *, thresholds=None, n_ci: int | None = None, 
         return 2, []
     reg = load_registry(registry, results)
     # one evaluation per distinct (policy, inner, checkpoint, penalty, difficulty, world)
-    jobs: dict[tuple, dict] = {}
+    evaluations: dict[tuple, dict] = {}
     skipped = []
     for r in table.itertuples():
         exp = reg.get(r.experiment)
@@ -239,23 +284,21 @@ def check(results=DEFAULT_RESULTS, *, thresholds=None, n_ci: int | None = None, 
             skipped.append((r.experiment, r.entry, f"no checkpoint at {run.checkpoint}"))
             continue
         key = (run.policy, run.inner if run.policy == "half_energy_return" else None, str(ckpt or ""),
-               run.penalty, run.difficulty, exp.world)
-        job = jobs.setdefault(key, {"entry": run, "world": exp.world, "rows": [], "uavs": set()})
+               run.action_selection or "", run.penalty, run.difficulty, exp.world)
+        job = evaluations.setdefault(key, {"entry": run, "world": exp.world, "rows": [], "uavs": set()})
         job["rows"].append(r)
         job["uavs"].add(int(r.uavs))
         if run.needs_checkpoint and r.checkpoint_sha256 and file_sha256(ckpt) != r.checkpoint_sha256:
             log(f"[check] note: {r.experiment}/{r.entry}: thresholds were derived for checkpoint "
                 f"{r.checkpoint_sha256[:12]}, {run.checkpoint} is now {file_sha256(ckpt)[:12]}")
     seeds = sorted(set(int(v) for v in table["seed"])) if seed is None else [int(seed)]
+    tables = _evaluate_jobs(list(evaluations.values()), seeds, results, n_ci=n_ci, device=device, progress=progress,
+                            threads=threads, workers=int(jobs))
     out_rows = []
-    for key, job in jobs.items():
+    for i, job in enumerate(evaluations.values()):
         entry = job["entry"]
         for s in seeds:
-            log(f"[check] evaluate {entry.policy} (penalty {entry.penalty}, difficulty [{entry.difficulty_text}]"
-                f"{', ' + entry.checkpoint if entry.needs_checkpoint else ''}) on {n_ci} episodes x UAVs "
-                f"{sorted(job['uavs'])}, seed {s}")
-            df = evaluate_entry(entry, results, world=job["world"], seed=s, episodes=n_ci, uavs=sorted(job["uavs"]),
-                                device=device, progress=progress, threads=threads)
+            df = tables[i, s]
             for r in job["rows"]:
                 if seed is None and int(r.seed) != s:
                     continue

@@ -297,6 +297,8 @@ def test_stage1_smoke_and_thresholds_check(tmp_path, capsys):
     # the unchanged policy on the check's episodes meets its thresholds ...
     assert main(["thresholds", "check", *args]) == 0
     assert "all 4 rows met their thresholds" in capsys.readouterr().out
+    assert main(["thresholds", "check", "--jobs", "0", *args]) == 2
+    assert "--jobs=0 must be >= 1" in capsys.readouterr().err
     # ... a degraded one does not: random judged against the frontier's thresholds
     assert main(["thresholds", "check", "--policy", "random", "--judge-as", "frontier", *args]) == 1
     out = capsys.readouterr().out
@@ -312,6 +314,22 @@ def test_stage1_smoke_and_thresholds_check(tmp_path, capsys):
     assert main(["thresholds", "check", *args]) == 1
     out = capsys.readouterr().out
     assert "skipped table2/global_local+centering: no checkpoint" in out and "could not be checked" in out
+
+
+def test_thresholds_check_in_workers_gives_the_same_tables():
+    """--jobs 2 splits a learned entry's UAV counts over worker processes; the tables equal the in-order ones."""
+    from paper_figures.thresholds import _evaluate_jobs
+    exp = load_registry()["table2"]
+    rtn = next(e for e in exp.entries if e.name == "global_local+centering")
+    frontier = next(e for e in exp.entries if e.policy == "frontier")
+    jobs = [{"entry": e, "world": exp.world, "uavs": {2, 3}} for e in (rtn, frontier)]
+    kw = dict(n_ci=1, device="cpu", progress=False, threads=1)
+    in_order = _evaluate_jobs(jobs, [0], REPO / "results", workers=1, **kw)
+    in_workers = _evaluate_jobs(jobs, [0], REPO / "results", workers=2, **kw)
+    assert sorted(in_order) == sorted(in_workers) == [(0, 0), (1, 0)]
+    for k in in_order:
+        assert list(in_order[k]["uavs"]) == [2, 3]
+        pd.testing.assert_frame_equal(in_order[k], in_workers[k])
 
 
 @pytest.mark.parametrize("argv,needle", [
