@@ -16,8 +16,8 @@ Kinds:
   ckpt_<gradient step>.pt``): config, counters, online and target networks, optimizer, every RNG
   state, the environments' state, episode statistics, and the name of the replay file saved with it
   (``replay_<gradient step>.pt``, kind ``rtn-explorer-replay``). About 24 MB for RTN-Explorer.
-* ``rtn-explorer-policy`` (`POLICY_FORMAT`): an inference-only export (`export_policy`): the online
-  network's weights in fp32 (4.7 MB) or bf16 (2.4 MB), the training config, the gradient step and
+* ``rtn-explorer-policy`` (`POLICY_FORMAT`): an inference-only export (`export_policy`): the evaluation
+  weights (the online network's, or their Polyak average where the run keeps one) in fp32 (4.7 MB) or bf16 (2.4 MB), the training config, the gradient step and
   the sha256 of the training checkpoint it came from. Small enough to commit under ``results/``.
 
 Every write goes to a temporary file in the destination folder, is fsync'ed and then
@@ -215,18 +215,22 @@ def network_info(net) -> dict:
 
 
 def export_policy(checkpoint: str | os.PathLike, out: str | os.PathLike, dtype: str = "fp32") -> Path:
-    """Write an inference-only checkpoint (online weights in fp32 or bf16 + config) from a training one."""
+    """Write an inference-only checkpoint (weights in fp32 or bf16 + config) from a training one: the
+    Polyak-averaged weights where the run averages them (TrainConfig.weight_average), else the online
+    network's; stored under "online" either way, "weights_source" says which."""
     if dtype not in ("fp32", "bf16"):
         raise ValueError(f"dtype={dtype!r}; allowed values: 'fp32', 'bf16'")
     body = load_checkpoint(checkpoint, TRAIN_FORMAT)
     tdtype = torch.float32 if dtype == "fp32" else torch.bfloat16
-    weights = {k: v.to(tdtype) for k, v in body["online"].items()}
+    source = "averaged" if "averaged" in body else "online"
+    weights = {k: v.to(tdtype) for k, v in body[source].items()}
     export = {
         "config": body["config"],
         "network": body["network"],
         "counters": {"grad_steps": body["counters"]["grad_steps"], "env_steps": body["counters"]["env_steps"],
                      "transitions": body["counters"]["transitions"], "episodes": body["counters"]["episodes"]},
         "weights_dtype": dtype,
+        "weights_source": source,
         "online": weights,
         "source_checkpoint": Path(checkpoint).name,
         "source_sha256": file_sha256(checkpoint),

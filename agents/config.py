@@ -128,6 +128,15 @@ class TrainConfig:
     """Gradient step at which the learning-rate schedule starts (a continued run's first step, say)."""
     lr_decay_steps: int = 0
     """Length of the learning-rate schedule in gradient steps (0 with lr_final > 0: a step change)."""
+    weight_average: float = 0.0
+    """0: evaluation and export use the online network [paper]. > 0: Polyak averaging of its weights:
+    after every gradient step t >= weight_average_start, avg <- avg + weight_average * (online - avg)
+    (an exponential average over about 1/weight_average gradient steps; before that step avg tracks
+    the online weights); the in-training evaluation, `Trainer.policy` and the exported policy use avg,
+    so a greedy policy reads a Q averaged over the late updates' noise [choice]. Training itself
+    (behaviour policy, targets) is unchanged."""
+    weight_average_start: int = 0
+    """Gradient step from which the weights are averaged (a continued run's first step, say)."""
     amsgrad: bool = True
     """Adam with the AMSGrad variant [ancestor]."""
     adam_eps: float = 1e-7
@@ -255,6 +264,9 @@ class TrainConfig:
         if self.lr_final > 0 and self.speed.compile:
             raise ValueError(f"lr_final={self.lr_final} (a learning-rate schedule) cannot run with compile=true: "
                              "the compiled step would recompile at every new rate; use compile=false")
+        if not 0.0 <= self.weight_average <= 1.0 or self.weight_average_start < 0:
+            raise ValueError(f"weight_average={self.weight_average} must be in [0, 1] and weight_average_start="
+                             f"{self.weight_average_start} >= 0")
         if self.eval_episodes < 0 or self.eval_interval < 0:
             raise ValueError("eval_episodes and eval_interval must be >= 0")
 

@@ -155,6 +155,8 @@ def continue_from_policy(published_dir: str | Path, run_dir: str | Path, total_g
         weights = {k: v.to(torch.float32) for k, v in body["online"].items()}
         trainer.online.load_state_dict(weights)
         trainer.target.load_state_dict(trainer.online.state_dict())
+        if trainer.averaged is not None:
+            trainer.averaged.load_state_dict(trainer.online.state_dict())
         trainer.grad_steps, trainer.env_steps = step, int(c["env_steps"])
         trainer.transitions, trainer.episodes = int(c["transitions"]), int(c["episodes"])
         trainer.last_log = trainer.last_ckpt = trainer.last_eval = step

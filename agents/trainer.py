@@ -115,6 +115,9 @@ class Trainer:
         self._acting = acting_copy(self.online, self.precision)  # collection's network: bf16 weights under bf16
         for p in self.target.parameters():
             p.requires_grad_(False)
+        self.averaged = None  # cfg.weight_average > 0: the Polyak-averaged weights that evaluation and export use
+        if cfg.weight_average > 0:
+            self.averaged = copy.deepcopy(self.target)
         fused = bool(speed.fused_adam)
         self.optimizer = torch.optim.Adam(self.online.parameters(), lr=cfg.lr, eps=cfg.adam_eps, amsgrad=cfg.amsgrad,
                                           **({"fused": True} if fused else {}))
@@ -275,7 +278,17 @@ class Trainer:
         b = self.sample_batch()
         loss, q = self._step(b, self.cfg.gamma if b.discount is None else b.discount, self.cfg.tau)
         self._acc += torch.stack([loss.double(), q.double(), self._one])  # no host sync per step
+        if self.averaged is not None:
+            self.average_weights()
         self.grad_steps += 1
+
+    def average_weights(self, rate: float | None = None) -> None:
+        """avg <- avg + rate * (online - avg) after gradient step `grad_steps` (TrainConfig.weight_average;
+        rate 1 before weight_average_start: the average tracks the online weights until it starts)."""
+        if rate is None:
+            rate = self.cfg.weight_average if self.grad_steps >= self.cfg.weight_average_start else 1.0
+        with torch.no_grad():
+            torch._foreach_lerp_(list(self.averaged.parameters()), list(self.online.parameters()), float(rate))
 
     # ------------------------------------------------------------------------------------------
     # the loop
@@ -378,7 +391,8 @@ class Trainer:
         return row
 
     def policy(self, action_selection: str = "greedy", seed: int = 0) -> RTNPolicy:
-        return RTNPolicy(self.online, self.cfg, device=self.device, precision=self.precision,
+        """The evaluation policy: the averaged weights where cfg.weight_average > 0, else the online ones."""
+        return RTNPolicy(self.online if self.averaged is None else self.averaged, self.cfg, device=self.device, precision=self.precision,
                          channels_last=self.cfg.speed.channels_last, pad=self.cfg.speed.inference_pad,
                          energy_scale=self.energy_scale, action_selection=action_selection, seed=seed)
 
@@ -414,6 +428,8 @@ class Trainer:
                          "acc": self._acc.detach().cpu().clone()},
             "online": {k: v.detach().cpu().clone() for k, v in self.online.state_dict().items()},
             "target": {k: v.detach().cpu().clone() for k, v in self.target.state_dict().items()},
+            **({} if self.averaged is None else
+               {"averaged": {k: v.detach().cpu().clone() for k, v in self.averaged.state_dict().items()}}),
             "optimizer": self.optimizer.state_dict(),
             "rng": {"policy": json.dumps(self.policy_rng.bit_generator.state),
                     "buffer": json.dumps(self.buffer.rng.bit_generator.state),
@@ -452,6 +468,8 @@ class Trainer:
         check_same_network(network_info(self.online), body["network"], path)
         self.online.load_state_dict(body["online"])
         self.target.load_state_dict(body["target"])
+        if self.averaged is not None:  # a checkpoint of a run without averaging: it starts from the online weights
+            self.averaged.load_state_dict(body.get("averaged", body["online"]))
         self.optimizer.load_state_dict(body["optimizer"])
         c = body["counters"]
         self.grad_steps, self.env_steps, self.transitions = int(c["grad_steps"]), int(c["env_steps"]), int(c["transitions"])

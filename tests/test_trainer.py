@@ -232,6 +232,31 @@ def test_learning_rate_schedule_falls_geometrically_and_reaches_adam():
     assert seen == pytest.approx([1e-3, 1e-4, 1e-5], rel=1e-12)
 
 
+def test_weight_average_tracks_then_averages_and_is_what_evaluation_uses():
+    """weight_average r from step s: avg = online after each step t < s, then avg += r (online - avg);
+    off by default; out-of-range values are refused, naming the field."""
+    from agents.trainer import Trainer
+
+    assert all(c.weight_average == 0.0 for c in PRESETS.values())  # off in every preset
+    with pytest.raises(ValueError, match="weight_average"):
+        make_config("smoke", weight_average=1.5)
+    cfg = make_config("smoke", world="tight", buffer_size=400, batch_size=16, lr=1e-3, weight_average=0.25,
+                      weight_average_start=2)
+    t = Trainer(cfg, None, progress=False)
+    while len(t.buffer) < t.prefill_target:
+        t.collect_step(random_actions=True)
+    online = []
+    for _ in range(4):
+        t.gradient_step()
+        online.append([p.detach().clone() for p in t.online.parameters()])
+    want = [w1 + 0.25 * (w2 - w1) for w1, w2 in zip(online[1], online[2])]
+    want = [a + 0.25 * (w - a) for a, w in zip(want, online[3])]
+    for got, w, last in zip(t.averaged.parameters(), want, online[3]):
+        torch.testing.assert_close(got, w, rtol=1e-6, atol=1e-7)
+        assert not torch.equal(got, last)
+    assert t.policy().net is t.averaged
+
+
 def test_presets_take_orthogonal_options_and_reject_unknown_names():
     for name in PRESETS:
         c = make_config(name, variant="centering", penalty="manhattan", difficulty=(2, 1), world="tight")
@@ -324,7 +349,8 @@ def runs(tmp_path_factory):
     update, whose bf16 weight copies are rebuilt from the checkpoint on resume)."""
     base = tmp_path_factory.mktemp("runs")
     ref, killed = base / "ref", base / "killed"
-    fast = ["--set", "precision=auto", "--set", "channels_last=true", "--set", "fused_update=true"]
+    fast = ["--set", "precision=auto", "--set", "channels_last=true", "--set", "fused_update=true",
+            "--set", "weight_average=0.05", "--set", "weight_average_start=150"]
     p_ref = subprocess.Popen(_cmd(*SMOKE_ARGS, *fast, "--record-every", "2", "--out", str(ref)), cwd=ROOT,
                              env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     p_kill = subprocess.Popen(_cmd(*SMOKE_ARGS, *fast, "--out", str(killed)), cwd=ROOT, env=_env(),
@@ -382,6 +408,12 @@ def test_smoke_run_writes_every_run_folder_file(runs):
     assert int(rows[-1]["episodes"]) > 0 and rows[-1]["exploration_rate"] != ""
     ev = _rows(ref / "eval.csv")
     assert tuple(ev[0]) == EVAL_COLUMNS and int(ev[-1]["grad_step"]) == 300
+    # the run averages its weights (weight_average): policy.pt holds the average, not the online weights
+    from agents.checkpoint import POLICY_FORMAT, load_checkpoint
+    ck, pol = load_checkpoint(ref / "checkpoints" / final), load_checkpoint(ref / "policy.pt", POLICY_FORMAT)
+    assert pol["weights_source"] == "averaged"
+    assert all(torch.equal(pol["online"][k], v) for k, v in ck["averaged"].items())
+    assert not all(torch.equal(ck["online"][k], v) for k, v in ck["averaged"].items())
 
 
 def test_training_records_every_kth_episode(runs):
@@ -410,7 +442,7 @@ def test_sigkill_resume_ends_with_the_same_parameters(runs):
     ref, killed, final = runs
     a = load_checkpoint(ref / "checkpoints" / final)
     b = load_checkpoint(killed / "checkpoints" / final)
-    for net in ("online", "target"):
+    for net in ("online", "target", "averaged"):
         assert a[net].keys() == b[net].keys()
         for k in a[net]:
             assert torch.equal(a[net][k], b[net][k]), (net, k)
