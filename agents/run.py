@@ -20,6 +20,11 @@ prefill level; from then on the run differs from an uninterrupted one.
 
 Continue (`continue_from_policy`): a published run whose training checkpoint is gone goes on from its
 policy export into a new run folder, inexactly (see the function).
+
+Train a cell (`train_cell`): the one way the sweep (`suite.sweep`) and the reproduction targets
+(`mk/reproduce.mk`, through `python -m benchmark train --resume-if-started`) make a run: a finished run
+is left as it is, a started one resumed (after checking it was started with the same config), a new
+one trained.
 """
 from __future__ import annotations
 
@@ -38,7 +43,8 @@ from agents.config import TrainConfig, config_from_dict, with_overrides
 from agents.run_folder import default_run_dir, git_info, refuse_existing_run
 from agents.trainer import Trainer
 
-__all__ = ["train", "resume", "continue_from_policy", "CONTINUE_EPISODE_OFFSET", "CONTINUE_FIXED"]
+__all__ = ["train", "resume", "train_cell", "continue_from_policy", "CONTINUE_EPISODE_OFFSET", "CONTINUE_FIXED",
+           "RUN_CHANGES"]
 
 
 def train(cfg: TrainConfig, run_dir: str | Path | None = None, progress: bool | None = None, argv=None,
@@ -96,6 +102,46 @@ def resume(run_dir: str | Path, total_gradient_steps: int | None = None, progres
     folder.add_command(f"resumed at gradient step {step} from {path.name}", argv)
     trainer.run()
     return run_dir
+
+
+RUN_CHANGES = ("total_gradient_steps", "device", "threads")
+"""TrainConfig fields a resumed run may change (`resume`'s arguments): how long and where it runs."""
+
+
+def train_cell(cfg: TrainConfig, run_dir: str | Path, progress: bool | None = None, argv=None, keep=(),
+               clear_unstarted: bool = False) -> tuple[str, int]:
+    """Make `run_dir`'s run of `cfg`, whatever state it is in; returns (what was done, gradient steps of
+    its newest checkpoint).
+
+    finished (policy.pt exists): nothing is done. Started (a checkpoint exists): resumed, after checking
+    that it was started with `cfg` (a ValueError names the fields that differ; only RUN_CHANGES may).
+    New: trained from scratch; a folder that holds files but no checkpoint is refused (FileExistsError),
+    or emptied but for `keep` with clear_unstarted (the sweep's cells: what a run killed before its first
+    checkpoint left)."""
+    run_dir = Path(run_dir)
+    if (run_dir / "policy.pt").is_file():
+        action = "training skipped (policy.pt exists)"
+    elif run_dir.is_dir() and checkpoint_paths(run_dir):
+        step, path = checkpoint_paths(run_dir)[-1]
+        recorded = config_from_dict(load_checkpoint(path, TRAIN_FORMAT)["config"]).to_dict()
+        wanted = cfg.to_dict()
+        differ = [f"{k} (started with {recorded.get(k)!r}, now {v!r})" for k, v in wanted.items()
+                  if k not in RUN_CHANGES and recorded.get(k) != v]
+        if differ:
+            raise ValueError(f"the run in {run_dir} was started with another config: {'; '.join(differ)}; "
+                             "use another folder, or --resume to continue it as it was started")
+        resume(run_dir, total_gradient_steps=cfg.total_gradient_steps, progress=progress, device=cfg.device,
+               threads=cfg.speed.threads, argv=argv)
+        action = f"resumed from gradient step {step}"
+    else:
+        if clear_unstarted and run_dir.is_dir():
+            for p in run_dir.iterdir():
+                if p.name not in keep:
+                    shutil.rmtree(p) if p.is_dir() else p.unlink()
+        train(cfg, run_dir, progress=progress, argv=argv, keep=keep)
+        action = "trained"
+    paths = checkpoint_paths(run_dir)
+    return action, (paths[-1][0] if paths else 0)
 
 
 CONTINUE_EPISODE_OFFSET = 4_000_000

@@ -39,19 +39,14 @@ PF = $(PYTHON) -m paper_figures
 # run's config.json: preset, budget), metrics.csv, eval.csv, command.txt, git.json, checkpoints_at_stop.txt
 # and learning_curve.png (agents.checkpoint publish_run).
 PF_TRAIN = $(PYTHON) -m benchmark train --preset $(PRESET)
-PF_RESUME = $(PYTHON) -m benchmark train --resume
 PF_PUBLISH = $(PYTHON) -m agents.checkpoint publish $(1) $(2) --dtype $(3)
 
 # $(call pf_agent,EXPERIMENT,ENTRY,VARIANT,PENALTY,D_M D_T,DTYPE[,EXTRA TRAIN FLAGS]): the rule that makes one
-# checkpoint. Order-only on $(STAMP): reinstalling the venv never retrains. A killed run is resumed.
+# checkpoint. Order-only on $(STAMP): reinstalling the venv never retrains. A killed run is resumed, a
+# finished one only published (--resume-if-started: agents.run.train_cell, the sweep's way too).
 define pf_agent
 $(RESULTS)/checkpoints/$(1)/$(2)/agent.pt: | $(STAMP)
-	@if ls $(RUNS)/$(1)/$(2)/checkpoints/ckpt_*.pt >/dev/null 2>&1; then \
-	  echo "$(PF_RESUME) $(RUNS)/$(1)/$(2)"; $(PF_RESUME) $(RUNS)/$(1)/$(2); \
-	else \
-	  echo "$(PF_TRAIN) --variant $(3) --penalty $(4) --difficulty $(5) --out $(RUNS)/$(1)/$(2) $(7)"; \
-	  $(PF_TRAIN) --variant $(3) --penalty $(4) --difficulty $(5) --out $(RUNS)/$(1)/$(2) $(7); \
-	fi
+	$(PF_TRAIN) --variant $(3) --penalty $(4) --difficulty $(5) --out $(RUNS)/$(1)/$(2) --resume-if-started $(7)
 	$$(call PF_PUBLISH,$(RUNS)/$(1)/$(2),$$(@D),$(6))
 endef
 

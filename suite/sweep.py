@@ -36,7 +36,6 @@ import json
 import math
 import os
 import shlex
-import shutil
 import socket
 import sys
 import time
@@ -404,31 +403,17 @@ def _cell_lock(path: Path, wait_s: float = LOCK_WAIT_S):
 
 
 def _train_cell(cell: dict, run_dir: Path) -> tuple[str, int]:
-    """Train, resume or skip; returns (what was done, gradient steps of the final policy)."""
+    """Train, resume or skip (`agents.run.train_cell`); returns (what was done, gradient steps of the final
+    policy). A run killed before its first checkpoint holds nothing to resume: it starts again (the
+    cell's own log stays)."""
     import torch
 
-    from agents import run
-    from agents.checkpoint import checkpoint_paths
     from agents.config import config_from_dict
+    from agents.run import train_cell
 
     cfg = config_from_dict(cell["config"])
     torch.set_num_threads(max(1, int(cell["threads"])))
-    if (run_dir / "policy.pt").is_file():
-        action = "training skipped (policy.pt exists)"
-    elif checkpoint_paths(run_dir):
-        step = checkpoint_paths(run_dir)[-1][0]
-        run.resume(run_dir, progress=False, device=cfg.device, threads=cfg.speed.threads)
-        action = f"resumed from gradient step {step}"
-    else:
-        # A run killed before its first checkpoint holds nothing to resume: start it again (the
-        # cell's own log stays).
-        for p in run_dir.iterdir():
-            if p.name != "sweep.log":
-                shutil.rmtree(p) if p.is_dir() else p.unlink()
-        run.train(cfg, run_dir, progress=False, keep=("sweep.log",))
-        action = "trained"
-    paths = checkpoint_paths(run_dir)
-    return action, (paths[-1][0] if paths else 0)
+    return train_cell(cfg, run_dir, progress=False, keep=("sweep.log",), clear_unstarted=True)
 
 
 def _evaluate_cell(cell: dict, run_dir: Path, gradient_steps: int):

@@ -57,6 +57,10 @@ def build_train_parser() -> argparse.ArgumentParser:
                    help="continue a published run (agent.pt + run record, e.g. results/checkpoints/table2/none) "
                         "into --out when its training checkpoint is gone; inexact: optimizer, target network, "
                         "replay buffer and RNG states restart (see agents.run.continue_from_policy)")
+    p.add_argument("--resume-if-started", action="store_true", dest="resume_if_started",
+                   help="with --out: resume the run there if it has a checkpoint (it must have been started with "
+                        "the same config), do nothing if it is finished (policy.pt), else train it "
+                        "(agents.run.train_cell: what the sweep and the make targets use)")
     p.add_argument("--steps", type=int, default=None, help="total gradient steps (overrides the preset)")
     p.add_argument("--threads", type=int, default=None,
                    help="torch CPU threads (overrides the preset; 1 is more robust on a busy shared machine)")
@@ -115,8 +119,12 @@ def main_train(argv=None) -> int:
     _check_train_args(parser, args)
     progress = False if args.no_progress else None
     from agents.checkpoint import CheckpointError
-    from agents.run import continue_from_policy, resume, train
+    from agents.run import continue_from_policy, resume, train, train_cell
 
+    if args.resume_if_started and (args.out is None or args.resume is not None or args.continue_from is not None):
+        print("error: --resume-if-started needs --out (the run folder) and goes without --resume and "
+              "--continue-from", file=sys.stderr)
+        return 2
     if args.continue_from is not None:
         given = [g for g in _fixed_flags_given(args, ("preset", "variant", "penalty", "difficulty", "world",
                                                       "seed", "record_every", "resume")) if g != "--set"]
@@ -164,6 +172,14 @@ def main_train(argv=None) -> int:
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    if args.resume_if_started:
+        try:
+            action, step = train_cell(cfg, args.out, progress=progress, argv=argv)
+        except (FileExistsError, ValueError) as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
+        print(f"run folder: {args.out} ({action}; gradient step {step})")
+        return 0
     try:
         out = train(cfg, args.out, progress=progress, argv=argv)
     except FileExistsError as err:

@@ -373,8 +373,9 @@ def test_makefile_trains_every_registry_agent(tmp_path):
                 d = " ".join(map(str, e.train["difficulty"]))
                 sets = "".join(f" --set {kv}" for kv in e.train.get("set", []))
                 cmd = (f"--variant {e.train['variant']} --penalty {e.train['penalty']} --difficulty {d} "
-                       f"--out runs/{e.experiment}/{e.name}{sets}")
-                assert f"{cmd};" in dry or f"{cmd} ;" in dry, (target, e.name)  # the whole command, no more
+                       f"--out runs/{e.experiment}/{e.name} --resume-if-started{sets}")
+                # the whole command, no more: trained, resumed or left as it is by agents.run.train_cell
+                assert any(line.rstrip().endswith(cmd) for line in dry.splitlines()), (target, e.name)
     dry = subprocess.run(["make", "-n", "-f", str(top), "-C", str(tmp_path), "table2", "EPISODES=7", "RECORD=1"],
                          capture_output=True, text=True, check=True).stdout
     want = "paper_figures evaluate --episodes 7 --seed 0 --threads 1 --jobs 2 --results results --progress --record table2"

@@ -465,6 +465,29 @@ def test_sigkill_resume_ends_with_the_same_parameters(runs):
     assert "# resumed at gradient step" in (killed / "command.txt").read_text()
 
 
+def test_resume_if_started_trains_skips_resumes_and_refuses_another_config(tmp_path, capsys):
+    """`train --resume-if-started` (agents.run.train_cell, the sweep's and the make targets' way): a new
+    folder is trained, a finished one left alone, a started one resumed only with the config it began with."""
+    from suite.train_cli import main_train
+
+    out = tmp_path / "cell"
+    argv = [*SMOKE_ARGS, "--set", "total_gradient_steps=100", "--out", str(out), "--resume-if-started"]
+    assert main_train(argv) == 0
+    assert "(trained; gradient step 100)" in capsys.readouterr().out
+    before = (out / "policy.pt").read_bytes()
+    assert main_train(argv) == 0
+    assert "training skipped (policy.pt exists)" in capsys.readouterr().out
+    assert (out / "policy.pt").read_bytes() == before
+    (out / "policy.pt").unlink()  # started, not finished
+    assert main_train([*argv, "--set", "lr=0.002"]) == 2
+    err = capsys.readouterr().err
+    assert "started with another config: lr (started with 0.0001, now 0.002)" in err
+    assert main_train([*argv, "--steps", "150"]) == 0  # a longer run: how long it runs may change
+    assert "(resumed from gradient step 100; gradient step 150)" in capsys.readouterr().out
+    assert main_train(["--preset", "smoke", "--resume-if-started"]) == 2
+    assert "--resume-if-started needs --out" in capsys.readouterr().err
+
+
 def test_resume_without_checkpoint_is_a_clear_error(tmp_path, capsys):
     from suite.train_cli import main_train
 
