@@ -228,6 +228,24 @@ def test_the_make_target_runs_both_stages_and_trains_the_tight_agent(tmp_path):
     assert "--episodes" not in out and "--reuse" not in out  # the spec's episodes unless ENERGY_EPISODES is given
     assert "--episodes 7" in dry("fig-energy", "ENERGY_EPISODES=7") and "--reuse" in dry("fig-energy", "REUSE=1")
     train = dry("train-fig-energy", "RESULTS=results")
-    assert "--out runs/energy/tight --world tight" in train
+    assert "--out runs/energy/tight --resume-if-started --world tight" in train
     assert "agents.checkpoint publish runs/energy/tight results/checkpoints/energy/tight --dtype fp32" in train
     assert load_sweep().entry("rtn_tight").checkpoint == "results/checkpoints/energy/tight/agent.pt"
+
+
+def test_the_map_aware_bound_is_at_or_above_every_policy_that_returns_as_much():
+    """The committed sweep (seeded episodes, the same for every policy): in every (budget, UAV count)
+    cell `map_aware` explores at least as much as every policy that returns at least as large a share
+    of its UAVs. The one kind of exception is a policy that explores by not coming back: RTN-Explorer
+    trained at 400-450 out-explores the bound at budget 100-150 with 2 UAVs while returning none."""
+    d = pd.read_csv(summary_path(REPO / "results"), keep_default_na=False, na_values=[""])
+    d = d[d.status == "ok"]
+    bound = d[d.entry == "map_aware"].set_index(["budget_lo", "uavs"])
+    assert len(bound) == len(d[["budget_lo", "uavs"]].drop_duplicates()) >= 12
+    exceptions = []
+    for r in d[d.entry != "map_aware"].itertuples():
+        b = bound.loc[(r.budget_lo, r.uavs)]
+        if r.exploration_pct > b.exploration_pct + 1e-9:
+            assert r.return_pct < b.return_pct, (r.entry, r.budget_lo, r.uavs)
+            exceptions.append((r.entry, int(r.budget_lo), int(r.uavs), r.return_pct))
+    assert all(e[0].startswith("rtn") and e[3] == 0.0 for e in exceptions), exceptions
