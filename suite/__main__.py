@@ -9,7 +9,8 @@ import sys
 
 # command -> (module, help)
 COMMANDS = {
-    "bench": ("suite.bench", "speed figures as one JSON object"),
+    "bench": ("suite.bench", "speed figures as one JSON object; 'bench table': docs/speed.md's tables of "
+                             "results/bench"),
     "params": ("suite.train_cli", "trainable-parameter counts of the four map-processing variants"),
     "train": ("suite.train_cli", "train an RTN-Explorer (DDQN) agent"),
     "curves": ("agents.curves", "draw a training run's learning curve (PNG)"),
