@@ -18,6 +18,10 @@
 #                                      3,000,000 -> results/energy/energy_sweep.csv, then paper_figures/fig_energy.png/.pdf
 #                                      from that CSV alone; ENERGY_EPISODES=N, REUSE=1, JOBS, THREADS as above
 #   make train-fig-energy              train the sweep's agent at the tight budget (world tight, energy 150-200)
+#   make leaderboard                   README.md's leaderboard: evaluate every missing cell of results/leaderboard/rows.json
+#                                      (100 episodes of seed 0 at 2-6 UAVs, paper and tight worlds) into
+#                                      results/leaderboard/<world>/<row>.csv, then rewrite the README's table from
+#                                      results/ (stage 2: python -m paper_figures leaderboard); JOBS, THREADS as above
 #   make thresholds                    results/thresholds.csv from the full evaluation (N_CI=10 episodes)
 #   make check-thresholds              CI: shipped checkpoints + frontier on N_CI seeded episodes (JOBS worker
 #                                      processes); fails on a shortfall
@@ -76,7 +80,7 @@ $(foreach d,$(PF_FIG5_AGENTS),$(eval $(call pf_agent,fig5,$(d),global_local+cent
 $(eval $(call pf_agent,energy,tight,global_local+centering,shortest_path,1 1,fp32,--world tight))
 
 .PHONY: table2 fig3 fig4 fig5 fig3-5 reproduce results-index thresholds check-thresholds train-table2 train-fig4 train-fig5 \
-	fig-energy train-fig-energy
+	fig-energy train-fig-energy leaderboard
 
 train-table2: $(STAMP) $(foreach v,$(PF_TABLE2_AGENTS) no_action_mask,$(RESULTS)/checkpoints/table2/$(v)/agent.pt)
 train-fig4: $(STAMP) $(PF_RTN) $(foreach p,$(PF_FIG4_AGENTS),$(RESULTS)/checkpoints/fig4/$(p)/agent.pt)
@@ -113,6 +117,14 @@ fig-energy: $(STAMP)
 # ---- results/README.md: the published agents and bench files, generated from results/ -----------------
 results-index: $(STAMP)
 	$(PF) results-index --results $(RESULTS)
+
+# ---- the README's leaderboard: stage 1 runs the evaluate command of every missing cell (JOBS at a time; a
+# command that fails stops the target), stage 2 rewrites the table between the README's leaderboard markers ----
+leaderboard: $(STAMP)
+	@set -e; cmds=$$($(PF) leaderboard --commands --results $(RESULTS) --python $(PYTHON)); \
+	echo "leaderboard: $$(printf '%s' "$$cmds" | grep -c . || true) evaluation(s) to run"; \
+	printf '%s\n' "$$cmds" | grep . | OMP_NUM_THREADS=$(THREADS) xargs -r -P $(JOBS) -I{} sh -c 'echo "{}"; {} --no-progress'
+	$(PF) leaderboard --results $(RESULTS)
 
 # ---- CI thresholds ---------------------------------------------------------------------------------
 thresholds: $(STAMP)

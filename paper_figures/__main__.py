@@ -9,6 +9,8 @@
                                                                     results/energy/episodes/*.csv, energy_sweep.csv
     fig-energy                                                      its stage 2: paper_figures/fig_energy.png/.pdf
                                                                     from results/energy/energy_sweep.csv alone
+    leaderboard [--check] [--commands]                              README.md's leaderboard from results/ (stage 2;
+                                                                    rows: results/leaderboard/rows.json)
     list                                                            the registry and what exists
 
 Every command takes --results DIR (default ./results) and --registry FILE (default
@@ -104,6 +106,16 @@ def _parser() -> argparse.ArgumentParser:
     ri.add_argument("--check", action="store_true", help="only compare; exit 1 when results/README.md is stale")
     _common(ri)
 
+    lb = sub.add_parser("leaderboard", help="rewrite README.md's leaderboard from results/ (rows: "
+                                            "results/leaderboard/rows.json); --check: exit 1 if stale")
+    lb.add_argument("--check", action="store_true", help="only compare; exit 1 when the README's table is stale")
+    lb.add_argument("--commands", action="store_true",
+                    help="print the `python -m benchmark evaluate` command of every missing cell, one a line, "
+                         "and write nothing (what `make leaderboard` runs)")
+    lb.add_argument("--python", default="python", help="the interpreter the printed commands name (default python)")
+    lb.add_argument("--readme", default=None, help="the file to rewrite (default: README.md beside the results folder)")
+    _common(lb)
+
     es = sub.add_parser("energy-sweep", help="the energy-budget sweep, stage 1: every entry of "
                                              "results/energy/sweep.json at every budget -> results/energy/")
     es.add_argument("--budgets", type=int, nargs="+", default=None, metavar="B",
@@ -168,6 +180,15 @@ def main(argv=None) -> int:
             from .results_index import write
             path, current = write(args.results, check=args.check)
             print(f"{path} is {'current' if current else ('stale' if args.check else 'written')}")
+            return 1 if args.check and not current else 0
+        if args.command == "leaderboard":
+            from .leaderboard import missing_commands, update
+            if args.commands:
+                for line in missing_commands(args.results, python=args.python):
+                    print(line)
+                return 0
+            path, current = update(args.results, args.readme, check=args.check)
+            print(f"{path}: the leaderboard is {'current' if current else ('stale' if args.check else 'written')}")
             return 1 if args.check and not current else 0
         if args.command == "energy-sweep":
             from .energy import run_sweep

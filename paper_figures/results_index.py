@@ -24,6 +24,8 @@ FOLDERS = {
     "fig5": "Fig. 5: training and evaluation difficulties (`make fig5`).",
     "energy": "The energy-budget sweep (`make fig-energy`, spec `sweep.json`): per-episode CSVs, `energy_sweep.csv`.",
     "tight": "The baselines in the `tight` world (energy 150-200): `python -m benchmark evaluate --world tight`.",
+    "leaderboard": "The README's leaderboard: `rows.json` (its rows and the committed evaluations they read) and "
+                   "`<world>/<row>.csv`, what `python -m benchmark evaluate --out` writes (`make leaderboard`).",
     "checkpoints": "The published agents the tables evaluate (listed below), each with its run record.",
     "runs": "Training state kept to continue a run (`python -m benchmark train --resume`).",
     "recipe": "The recipe experiments on the greedy policy's loops (`recipe.md`, `README.md`).",
