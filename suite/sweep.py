@@ -44,7 +44,8 @@ import uuid
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-BENCH_FILE = ROOT / "results" / "bench" / "bench-2026-12-15-24485d7.json"  # the newest full bench run
+BENCH_DIR = ROOT / "results" / "bench"
+BENCH_FILE = BENCH_DIR / "bench-2026-12-15-24485d7.json"  # the reference machine's full bench run
 """Measured speed figures (`python -m benchmark bench --json` on the 2-core CPU reference machine)."""
 SWEEP_FORMAT = "rtn-explorer-sweep"
 SWEEP_VERSION = 1
@@ -700,11 +701,25 @@ def _cpu_count() -> int:
 # ================================================================================================
 
 
-def measured_rate(cfg: dict, bench_file: Path = BENCH_FILE) -> tuple[float | None, str]:
+def default_bench_file() -> Path:
+    """The bench file a cost estimate reads: the newest `results/bench/bench-<date>-*.json` with a train
+    section measured on this machine's CPU model (its `machine.cpu`), else BENCH_FILE."""
+    from suite.bench import _cpu_model
+
+    here, found = _cpu_model(), None
+    for path in sorted(BENCH_DIR.glob("bench-*.json")):  # by name: by date
+        data = _read_json(path) or {}
+        if "train_steps_per_s" in data and (data.get("machine") or {}).get("cpu") == here:
+            found = path
+    return found or BENCH_FILE
+
+
+def measured_rate(cfg: dict, bench_file: Path | None = None) -> tuple[float | None, str]:
     """(gradient steps per second of one run, where the number comes from) for a config dict, from
-    the bench file: for a network other than RTN-Explorer's in the mode the file measured per variant,
-    that variant's figure; else the figure of the config's mode (precision, compiled or eager,
-    threads) when measured, else the file's headline train_steps_per_s."""
+    the bench file (default `default_bench_file()`): for a network other than RTN-Explorer's in the
+    mode the file measured per variant, that variant's figure; else the figure of the config's mode
+    (precision, compiled or eager, threads) when measured, else the file's headline train_steps_per_s."""
+    bench_file = default_bench_file() if bench_file is None else Path(bench_file)
     data = _read_json(bench_file)
     if not data or "train_steps_per_s" not in data:
         return None, f"no measured rate ({bench_file} missing); pass --rate"
@@ -1021,7 +1036,8 @@ def _parser() -> argparse.ArgumentParser:
                         "checkpoint)")
     r.add_argument("--rate", type=float, default=None, metavar="STEPS_PER_S",
                    help="gradient steps per second of one run, for the cost estimate (default: the measured "
-                        "CPU figure of results/bench/bench-2026-12-15-24485d7.json)")
+                        "CPU figure of the newest results/bench/ file measured on this CPU model, else of "
+                        "results/bench/bench-2026-12-15-24485d7.json)")
     r.add_argument("--dry-run", action="store_true", help="print the cells and the cost estimate; run nothing")
     r.add_argument("--gather-only", action="store_true",
                    help="rebuild episodes.csv, summary.csv and summary.md from the cell files; train nothing")

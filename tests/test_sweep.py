@@ -152,8 +152,27 @@ def test_help_and_dry_run_import_neither_torch_nor_ray():
     assert "--backend" in res.stdout and "--dry-run" in res.stdout
 
 
+def test_the_cost_estimate_reads_the_bench_file_of_this_cpu(tmp_path, monkeypatch):
+    """The newest bench file with a train section measured on this CPU model; else the reference file."""
+    import suite.bench
+
+    monkeypatch.setattr(sweep, "BENCH_DIR", tmp_path)
+    monkeypatch.setattr(suite.bench, "_cpu_model", lambda: "Fake CPU 9000")
+    assert sweep.default_bench_file() == sweep.BENCH_FILE
+    mine = {"train_steps_per_s": 7.0, "machine": {"cpu": "Fake CPU 9000"}, "train_config": {"mode": "fp32_eager"}}
+    for name, data in (("bench-2026-12-01-aaaaaaa.json", mine),
+                       ("bench-2026-12-02-bbbbbbb.json", {**mine, "train_steps_per_s": 8.0}),
+                       ("bench-2026-12-03-ccccccc.json", {**mine, "machine": {"cpu": "Other CPU"}}),
+                       ("bench-2026-12-04-ddddddd.json", {"machine": {"cpu": "Fake CPU 9000"}})):  # no train section
+        (tmp_path / name).write_text(json.dumps(data))
+    assert sweep.default_bench_file() == tmp_path / "bench-2026-12-02-bbbbbbb.json"
+    rate, where = sweep.measured_rate({"precision": "fp32", "threads": 1})
+    assert rate == 8.0 and "bench-2026-12-02-bbbbbbb.json" in where
+
+
 def test_dry_run_prints_runs_and_cost_from_the_bench_file(tmp_path, capsys):
-    bench = json.loads(sweep.BENCH_FILE.read_text())
+    bench_file = sweep.default_bench_file()
+    bench = json.loads(bench_file.read_text())
     from agents.config import make_config
     from agents.fast.kernels import resolve_precision
 
@@ -164,7 +183,7 @@ def test_dry_run_prints_runs_and_cost_from_the_bench_file(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "192 cells (4 variants x 4 penalties x 4 difficulties x 3 seeds)" in text
     assert "runs: 192 (192 to run), 200,000 gradient steps each, 38,400,000 in all" in text
-    assert f"{rate:.2f} gradient steps/s" in text and sweep.BENCH_FILE.name in text
+    assert f"{rate:.2f} gradient steps/s" in text and bench_file.name in text
     # each network at its own measured rate where the bench file has one (48 cells per variant)
     measured = bench.get("train_steps_per_s_by_variant", {}) if mode == bench["train_config"]["mode"] else {}
     by_variant = {v: measured.get(v, rate) for v in ("none", "global_local", "centering")}
