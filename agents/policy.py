@@ -23,7 +23,7 @@ from agents.fast.fused_q import fused_available, fused_q
 from agents.fast.kernels import kernels, resolve_precision
 from agents.network import QNetwork, params_of, q_with_params
 from benchmark.env.state import Action
-from benchmark.policy import ActionSelection
+from benchmark.policy import ActionSelection, episode_uniforms
 from agents.processing import (DEFAULT_GLOBAL_CELL, DEFAULT_LOCAL_SIZE, ENERGY_SCALE, PackedView, process_packed,
                                quantize_maps, views_to_float)
 
@@ -171,19 +171,6 @@ def sample_actions(probs: torch.Tensor | np.ndarray, rng: np.random.Generator | 
     cdf = np.cumsum(p, axis=1)
     u = (rng.random(len(p)) if u is None else np.asarray(u, dtype=np.float64)) * cdf[:, -1]
     return np.minimum((cdf <= u[:, None]).sum(axis=1), p.shape[1] - 1).astype(np.int64)
-
-
-def episode_uniforms(seed: int, state, envs: np.ndarray, uavs: np.ndarray, draws: int = 1) -> np.ndarray:
-    """[k, draws] uniforms in [0, 1) for UAV (envs[i], uavs[i]) at its environment's current step, from
-    a stream keyed by (seed, episode id, step): the same numbers whatever the batch (episode ids
-    are global in the seeded stream)."""
-    out = np.empty((len(envs), draws))
-    slots = int(state.present.shape[1])
-    for e in np.unique(envs):
-        rows = np.flatnonzero(envs == e)
-        g = np.random.default_rng([int(seed), int(state.episode_id[e]), int(state.t[e])])
-        out[rows] = g.random((slots, draws))[uavs[rows]]
-    return out
 
 
 def select_actions(q: torch.Tensor, selection: ActionSelection, land_ok: np.ndarray | None,

@@ -89,3 +89,17 @@ class ActionSelection:
 
     def __str__(self) -> str:
         return self.kind if self.parameter is None else f"{self.kind}:{self.parameter:g}"
+
+
+def episode_uniforms(seed: int, state: EnvState, envs: np.ndarray, uavs: np.ndarray, draws: int = 1) -> np.ndarray:
+    """[k, draws] uniforms in [0, 1) for UAV (envs[i], uavs[i]) at its environment's current step, from
+    a stream keyed by (seed, episode id, step): the same numbers whatever the batch (episode ids
+    are global in the seeded stream), so a sampled policy's episodes do not depend on which other
+    episodes ran beside them or before them."""
+    out = np.empty((len(envs), draws))
+    slots = int(state.present.shape[1])
+    for e in np.unique(envs):
+        rows = np.flatnonzero(envs == e)
+        g = np.random.default_rng([int(seed), int(state.episode_id[e]), int(state.t[e])])
+        out[rows] = g.random((slots, draws))[uavs[rows]]
+    return out

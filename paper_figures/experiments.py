@@ -598,9 +598,9 @@ def _evaluate_in_workers(experiment: Experiment, todo, results, *, seed: int, ep
     import pandas as pd
 
     parts, out = {e.name: {} for e in todo}, {}
-    # A learned policy's episodes do not depend on what ran before (greedy, or draws keyed by episode and
-    # step): one task per UAV count. A baseline's may (random draws from one Generator): one task, all
-    # counts in order. The learned entries and the larger teams first: the longest tasks start early.
+    # No policy's episodes depend on what ran before or beside them (deterministic, or draws keyed by
+    # episode and step): a learned entry gets one task per UAV count, the larger teams first (the
+    # longest tasks start early); a baseline, cheap, one task for all its counts.
     tasks = [(e, (n,)) for e in todo if e.needs_checkpoint for n in sorted(uavs, reverse=True)]
     tasks += [(e, tuple(uavs)) for e in todo if not e.needs_checkpoint]
     if not tasks:

@@ -180,8 +180,8 @@ def _table(rows, columns) -> str:
 def _evaluate_jobs(jobs: list[dict], seeds, results, *, n_ci: int, device: str, progress: bool, threads,
                    workers: int) -> dict:
     """{(job index, seed): per-episode table of the job's UAV counts}. With workers > 1 a learned policy's
-    UAV counts are separate tasks (its episodes do not depend on what ran before); a baseline's counts
-    stay one task, in order (its random draws may come from one Generator)."""
+    UAV counts are separate tasks (no policy's episodes depend on what ran before); a baseline's
+    counts, cheap, stay one task."""
     def describe(entry, uavs, s):
         return (f"{entry.policy} (penalty {entry.penalty}, difficulty [{entry.difficulty_text}]"
                 f"{', ' + entry.checkpoint if entry.needs_checkpoint else ''}) on {n_ci} episodes x UAVs "

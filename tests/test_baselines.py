@@ -85,11 +85,20 @@ def test_registry_rtn_needs_agents_policy(monkeypatch):
 
 
 def test_random_policy_is_uniform_seeded_and_shaped():
+    """Uniform over 0..5; keyed by (seed, episode, step): the same for the same key whatever the
+    batch or the calls before, different for another step or seed."""
+    import dataclasses
+
     state = reset(sample_episodes(0, range(4), num_uavs=3), WorldConfig())
     a, b = RandomPolicy(5), RandomPolicy(5)
-    acts = [a.act(state, None) for _ in range(200)]
+    at = [dataclasses.replace(state, t=state.t + k) for k in range(200)]
+    acts = [a.act(s, None) for s in at]
     assert all(x.shape == (4, 6) and x.dtype == np.int64 for x in acts)
-    np.testing.assert_array_equal(acts[0], b.act(state, None))
+    np.testing.assert_array_equal(acts[7], b.act(at[7], None))  # b has made no call before
+    assert not np.array_equal(acts[0], acts[1]) and not np.array_equal(acts[0], RandomPolicy(6).act(state, None))
+    # episode 2 alone, as the only environment of a batch: the same actions as in the batch of four
+    alone = reset(sample_episodes(0, [2], num_uavs=3), WorldConfig())
+    np.testing.assert_array_equal(b.act(alone, None)[0], acts[0][2])
     counts = np.bincount(np.concatenate([x.ravel() for x in acts]), minlength=6)
     assert counts.min() > 0.8 * counts.mean() and counts.max() < 1.2 * counts.mean()
 

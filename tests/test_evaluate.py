@@ -91,6 +91,15 @@ def test_same_seed_gives_an_identical_csv(tmp_path):
     assert evaluate(RandomPolicy(3), **{**kw, "seed": 8}).to_csv(index=False) != a
 
 
+def test_random_episodes_do_not_depend_on_the_batch_or_the_other_team_sizes():
+    """The random baseline's draws are keyed by (seed, episode, step): a UAV count evaluated alone, or
+    in batches of another size, gives the rows it gives beside the others."""
+    kw = dict(episodes=4, seed=5, progress=False, world="tight")
+    both = evaluate(RandomPolicy(5), uavs=(2, 3), batch_size=4, **kw)
+    alone = evaluate(RandomPolicy(5), uavs=(3,), batch_size=3, **kw)
+    pd.testing.assert_frame_equal(both[both.uavs == 3].reset_index(drop=True), alone)
+
+
 def test_rows_columns_and_batching_independence():
     kw = dict(uavs=(2, 4), episodes=5, seed=1, progress=False, world="tight")
     one = evaluate(FrontierPolicy(), batch_size=5, **kw)
