@@ -36,6 +36,8 @@ JOBS ?= 2
 RESULTS ?= results
 RUNS ?= runs
 PF = $(PYTHON) -m paper_figures
+# README.md's generated regions (Table 2, the leaderboard) follow the repository's own results/ only
+PF_README = $(if $(filter results,$(RESULTS)),$(PF) readme --results $(RESULTS),@echo "README.md not rewritten (RESULTS=$(RESULTS))")
 
 # ---- trainer wiring -----------------------------------------------------------------------------
 # `$(call PF_PUBLISH,RUN_DIR,OUT_DIR,DTYPE)` writes OUT_DIR/agent.pt (the inference export of the run's
@@ -92,6 +94,7 @@ PF_EVALUATE = $(PF) evaluate --episodes $(EPISODES) --seed $(SEED) --threads $(T
 table2 fig3 fig4 fig5: $(STAMP)
 	$(PF_EVALUATE) $@
 	$(PF) report $@ --results $(RESULTS)
+	$(PF_README)
 
 # One process for several experiments: an evaluation they share (e.g. RTN-Explorer at [1,1]) runs once.
 fig3-5: $(STAMP)
@@ -101,6 +104,7 @@ fig3-5: $(STAMP)
 reproduce: $(STAMP)
 	$(PF_EVALUATE) table2 fig3 fig4 fig5
 	$(PF) report table2 fig3 fig4 fig5 --results $(RESULTS)
+	$(PF_README)
 
 # ---- the energy-budget sweep: stage 1 (results/energy/) then stage 2 (the figure, from energy_sweep.csv alone) ----
 ENERGY_EPISODES ?=

@@ -35,10 +35,11 @@ from pathlib import Path
 
 from benchmark.env import WORLD_PRESETS
 
+from .readme import markers
+
 __all__ = ["BEGIN", "END", "KINDS", "Row", "load_rows", "cells", "render", "missing_commands", "update"]
 
-BEGIN = "<!-- leaderboard:begin -->"
-END = "<!-- leaderboard:end -->"
+BEGIN, END = markers("leaderboard")
 MANIFEST = Path("leaderboard") / "rows.json"
 FOLDER = Path("leaderboard")
 #: kind -> what the table's "kind" column says; the table lists the kinds in this order.
@@ -296,27 +297,13 @@ def render(results: str | Path = "results") -> str:
     return "\n".join(lines) + "\n"
 
 
-def _split(text: str, path: Path) -> tuple[str, str, str]:
-    if text.count(BEGIN) != 1 or text.count(END) != 1 or text.index(BEGIN) > text.index(END):
-        raise LeaderboardError(f"{path} needs one {BEGIN} line and one {END} line after it")
-    head, rest = text.split(BEGIN, 1)
-    body, tail = rest.split(END, 1)
-    return head, body, tail
-
-
 def update(results: str | Path = "results", readme: str | Path | None = None,
            check: bool = False) -> tuple[Path, bool]:
     """Rewrite the leaderboard region of `readme` (default: the README.md beside the results folder), or with
     `check` only compare. Returns (path, whether it was current)."""
-    results = Path(results)
-    path = Path(readme) if readme is not None else results.resolve().parent / "README.md"
+    from .readme import ReadmeError, default_readme, update_region
+    path = Path(readme) if readme is not None else default_readme(results)
     try:
-        text = path.read_text()
-    except OSError as err:
-        raise LeaderboardError(f"cannot read {path}: {err.strerror or err}") from None
-    head, body, tail = _split(text, path)
-    new = f"{head}{BEGIN}\n{render(results)}{END}{tail}"
-    current = new == text
-    if not check and not current:
-        path.write_text(new)
-    return path, current
+        return update_region(path, "leaderboard", render(results), check)
+    except ReadmeError as err:
+        raise LeaderboardError(str(err)) from None

@@ -1,0 +1,118 @@
+"""Generated regions of README.md: text between `<!-- NAME:begin -->` and `<!-- NAME:end -->` lines,
+rewritten from results/ by the command that owns it (the leaderboard, Table 2's summary), so the
+README's numbers cannot drift from the committed results. Stage 2: reads only results/."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+
+__all__ = ["ReadmeError", "update_region", "table2_region", "update_table2"]
+
+
+class ReadmeError(ValueError):
+    """A README without the region's markers, or a summary that cannot be read."""
+
+
+def markers(name: str) -> tuple[str, str]:
+    return f"<!-- {name}:begin -->", f"<!-- {name}:end -->"
+
+
+def default_readme(results: str | Path) -> Path:
+    """The README.md beside the results folder."""
+    return Path(results).resolve().parent / "README.md"
+
+
+def update_region(readme: str | Path, name: str, body: str, check: bool = False) -> tuple[Path, bool]:
+    """Put `body` between the region's markers in `readme` (or, with `check`, only compare).
+    Returns (path, whether it was current)."""
+    path = Path(readme)
+    begin, end = markers(name)
+    try:
+        text = path.read_text()
+    except OSError as err:
+        raise ReadmeError(f"cannot read {path}: {err.strerror or err}") from None
+    if text.count(begin) != 1 or text.count(end) != 1 or text.index(begin) > text.index(end):
+        raise ReadmeError(f"{path} needs one {begin} line and one {end} line after it")
+    head, rest = text.split(begin, 1)
+    tail = rest.split(end, 1)[1]
+    new = f"{head}{begin}\n{body}{end}{tail}"
+    current = new == text
+    if not check and not current:
+        path.write_text(new)
+    return path, current
+
+
+#: Table 2's rows in the README: (entry, label); a learned entry's Eq. 28 twin is `<entry>@softmax0.1`.
+TABLE2_ROWS = (("none", "`none`"), ("global_local", "`global_local`"), ("centering", "`centering`"),
+               ("no_action_mask", "without the Eq. 5 mask (ours"), ("frontier", "`frontier` baseline"),
+               ("random", "`random` baseline"))
+RTN = "global_local+centering"
+UAVS = (2, 3, 4, 5, 6)
+
+
+def _summary(results: Path) -> pd.DataFrame:
+    path = Path(results) / "table2" / "summary.csv"
+    try:
+        return pd.read_csv(path, dtype={"difficulty": str}, keep_default_na=False, na_values=[""])
+    except OSError as err:
+        raise ReadmeError(f"cannot read {path}: {err.strerror or err}; run `make table2`") from None
+
+
+def _values(df: pd.DataFrame, entry: str, metric: str, column: str = "value") -> dict[int, float]:
+    part = df[(df.entry == entry) & (df.metric == metric)]
+    return {int(r.uavs): float(getattr(r, column)) for r in part.itertuples()}
+
+
+def _steps(df: pd.DataFrame, entry: str) -> str:
+    steps = df.loc[df.entry == entry, "gradient_steps"].dropna()
+    return f"{int(steps.iloc[0]) // 1000}k steps" if len(steps) else ""
+
+
+def table2_region(results: str | Path = "results") -> str:
+    """README's Table 2 (markdown) from results/table2/summary.csv: RTN-Explorer's exploration and
+    return with 95 % intervals under both action selections beside the paper's, then every other
+    entry as exploration / return."""
+    df = _summary(Path(results))
+
+    def ci_row(label, entry, metric):
+        v, lo, hi = (_values(df, entry, metric, c) for c in ("value", "ci_lo", "ci_hi"))
+        return f"| {label} | " + " | ".join(f"{v[n]:.2f} [{lo[n]:.2f}, {hi[n]:.2f}]" if n in v else "–"
+                                            for n in UAVS) + " |"
+
+    def pair_row(label, entry, column="value"):
+        e, r = _values(df, entry, "exploration_rate", column), _values(df, entry, "return_rate", column)
+        return f"| {label} | " + " | ".join(f"{e[n]:.2f} / {r[n]:.2f}" if n in e and n in r else "–"
+                                            for n in UAVS) + " |"
+
+    def paper_row(label, entry, metric):
+        p = _values(df, entry, metric, "paper_value")
+        return f"| {label} | " + " | ".join(f"{p[n]:.2f}" if p.get(n) == p.get(n) and n in p else "–"
+                                            for n in UAVS) + " |"
+
+    lines = ["| UAVs | " + " | ".join(map(str, UAVS)) + " |", "|---" * (len(UAVS) + 1) + "|"]
+    for metric, word in (("exploration_rate", "exploration"), ("return_rate", "return")):
+        lines.append(ci_row(f"RTN-Explorer {word}, greedy", RTN, metric))
+        lines.append(ci_row(f"RTN-Explorer {word}, Eq. 28 (β = 0.1)", f"{RTN}@softmax0.1", metric))
+        lines.append(paper_row(f"RTN-Explorer {word}, paper", RTN, metric))
+    for entry, label in TABLE2_ROWS:
+        if not (df.entry == entry).any():
+            continue
+        if df.loc[df.entry == entry, "policy"].iloc[0] != "rtn":
+            lines.append(pair_row(f"{label}: exploration / return", entry))
+            continue
+        steps = _steps(df, entry)
+        budget = f"{steps}, wall-clock matched" if entry == "centering" else steps
+        label = f"{label}, {budget})" if label.endswith("(ours") else f"{label} ({budget})"
+        lines.append(pair_row(f"{label}, greedy: exploration / return", entry))
+        lines.append(pair_row(f"{label}, Eq. 28: exploration / return", f"{entry}@softmax0.1"))
+        if df.loc[df.entry == entry, "paper_value"].notna().any():
+            lines.append(pair_row(f"{label.split(' (')[0]}, paper", entry, "paper_value"))
+    return "\n".join(lines) + "\n"
+
+
+def update_table2(results: str | Path = "results", readme: str | Path | None = None,
+                  check: bool = False) -> tuple[Path, bool]:
+    """Rewrite (or check) README.md's `table2` region from results/table2/summary.csv."""
+    return update_region(readme if readme is not None else default_readme(results), "table2",
+                         table2_region(results), check)

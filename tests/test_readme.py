@@ -1,0 +1,46 @@
+"""README.md's generated regions (paper_figures/readme.py): current with the committed results, and a
+hand-built summary giving known rows."""
+from __future__ import annotations
+
+import pandas as pd
+import pytest
+
+from paper_figures.__main__ import main
+from paper_figures.experiments import REPO
+from paper_figures.readme import ReadmeError, table2_region, update_region
+
+
+def test_the_readme_regions_are_current(capsys):
+    assert main(["readme", "--check", "--results", str(REPO / "results")]) == 0, capsys.readouterr().out
+
+
+def _row(entry, policy, metric, uavs, value, lo=None, hi=None, paper=None, steps=None):
+    return {"experiment": "table2", "entry": entry, "policy": policy, "uavs": uavs, "metric": metric,
+            "value": value, "ci_lo": lo, "ci_hi": hi, "paper_value": paper, "gradient_steps": steps}
+
+
+def test_table2_region_from_a_hand_built_summary(tmp_path):
+    rows = []
+    for n in (2, 3, 4, 5, 6):
+        for entry in ("global_local+centering", "global_local+centering@softmax0.1"):
+            rows.append(_row(entry, "rtn", "exploration_rate", n, 90.0 + n, 89.0, 91.0 + n, 95.0, 200000))
+            rows.append(_row(entry, "rtn", "return_rate", n, 80.0, 70.0, 85.5, 93.25, 200000))
+        rows.append(_row("frontier", "frontier", "exploration_rate", n, 100.0))
+        rows.append(_row("frontier", "frontier", "return_rate", n, 99.5))
+    (tmp_path / "table2").mkdir()
+    pd.DataFrame(rows).to_csv(tmp_path / "table2" / "summary.csv", index=False)
+    text = table2_region(tmp_path)
+    lines = text.splitlines()
+    assert lines[2] == ("| RTN-Explorer exploration, greedy | 92.00 [89.00, 93.00] | 93.00 [89.00, 94.00] | "
+                        "94.00 [89.00, 95.00] | 95.00 [89.00, 96.00] | 96.00 [89.00, 97.00] |")
+    assert "| RTN-Explorer return, paper | 93.25 | 93.25 | 93.25 | 93.25 | 93.25 |" in lines
+    assert lines[-1] == "| `frontier` baseline: exploration / return" + " | 100.00 / 99.50" * 5 + " |"
+    assert not any("none" in line for line in lines)  # entries the summary lacks get no row
+    readme = tmp_path / "README.md"
+    readme.write_text("a\n<!-- table2:begin -->\nold\n<!-- table2:end -->\nb\n")
+    assert update_region(readme, "table2", text, check=True)[1] is False
+    assert update_region(readme, "table2", text)[1] is False and update_region(readme, "table2", text)[1] is True
+    assert readme.read_text() == f"a\n<!-- table2:begin -->\n{text}<!-- table2:end -->\nb\n"
+    readme.write_text("no markers\n")
+    with pytest.raises(ReadmeError, match="needs one <!-- table2:begin --> line"):
+        update_region(readme, "table2", text)
