@@ -433,17 +433,22 @@ CPU_ANNEAL = with_overrides(
     lr_final=1e-5,
     lr_decay_start=200_000,
     lr_decay_steps=20_000,
+    weight_average=0.0005,
+    weight_average_start=200_000,
 )
 """`cpu_anneal`: `cpu`, then 20,000 gradient steps more in which the behaviour policy's beta falls
 geometrically 0.1 -> 0.01 (over the first 15,000) and Adam's learning rate 1e-4 -> 1e-5 (over all
 20,000), so that the agent meets and pays for its own near-greedy loops while the late updates average
-out the minibatch noise in Q. Differences from `cpu`: total_gradient_steps 220,000; temperature_final,
-temperature_decay_start, temperature_decay_steps; lr_final, lr_decay_start, lr_decay_steps. The best
-recipe of results/recipe/recipe.md (candidate `lrdecay`: the committed `cpu` agent continued this way,
-two training seeds): greedy loops in 7.3 and 2.9 % of the UAVs against `cpu`'s 14.8 %, on the
-validation stream. Not yet the recipe the greedy targets ask for (loops under 1 %), and not yet run
-from scratch: there the replay buffer and Adam carry over at step 200,000, where the continuations
-restarted them."""
+out the minibatch noise in Q; over those 20,000 steps the weights are Polyak-averaged (rate 0.0005,
+about the last 2,000 steps), and the average is what is evaluated and exported. Differences from
+`cpu`: total_gradient_steps 220,000; temperature_final, temperature_decay_start,
+temperature_decay_steps; lr_final, lr_decay_start, lr_decay_steps; weight_average,
+weight_average_start. The best recipe of results/recipe/recipe.md (candidates `lrdecay` and `wavg`:
+the committed `cpu` agent continued this way, two training seeds each, on the validation stream):
+greedy loops in 5.0 and 3.3 % of the UAVs with the average (7.3 and 2.9 % without; `cpu`: 14.8 %),
+Eq. 28 return 99.2-100 % at 2, 4 and 6 UAVs. Not yet the recipe the greedy targets ask for (loops
+under 1 %), and not yet run from scratch: there the replay buffer and Adam carry over at step 200,000,
+where the continuations restarted them."""
 
 SMOKE = with_overrides(
     PAPER,

@@ -183,12 +183,15 @@ def test_paper_preset_is_spec_section_10():
 
 
 def test_cpu_anneal_is_cpu_with_the_two_schedules_at_its_end():
-    """cpu_anneal differs from cpu in its length and the two schedules only, both starting at cpu's end."""
+    """cpu_anneal differs from cpu in its length, the two schedules and the weight average only, all
+    starting at cpu's end."""
     cpu, ann = PRESETS["cpu"].to_dict(), PRESETS["cpu_anneal"].to_dict()
     changed = {k for k in cpu if cpu[k] != ann[k]}
     assert changed == {"preset", "total_gradient_steps", "temperature_final", "temperature_decay_start",
-                       "temperature_decay_steps", "lr_final", "lr_decay_start", "lr_decay_steps"}
+                       "temperature_decay_steps", "lr_final", "lr_decay_start", "lr_decay_steps",
+                       "weight_average", "weight_average_start"}
     c = PRESETS["cpu_anneal"]
+    assert (c.weight_average, c.weight_average_start) == (0.0005, 200_000)
     assert (c.temperature_at(200_000), c.lr_at(200_000)) == (0.1, 1e-4)
     assert c.temperature_at(215_000) == pytest.approx(0.01) and c.lr_at(220_000) == pytest.approx(1e-5)
 
@@ -237,7 +240,7 @@ def test_weight_average_tracks_then_averages_and_is_what_evaluation_uses():
     off by default; out-of-range values are refused, naming the field."""
     from agents.trainer import Trainer
 
-    assert all(c.weight_average == 0.0 for c in PRESETS.values())  # off in every preset
+    assert all(c.weight_average == 0.0 for n, c in PRESETS.items() if n != "cpu_anneal")
     with pytest.raises(ValueError, match="weight_average"):
         make_config("smoke", weight_average=1.5)
     cfg = make_config("smoke", world="tight", buffer_size=400, batch_size=16, lr=1e-3, weight_average=0.25,
