@@ -158,10 +158,10 @@ def section(args) -> dict:
     by_mode = {name: r["steps_per_s"] for name, r in inter.items()}
     out["train_steps_per_s_runs"] = {name: r["runs"] for name, r in inter.items()}
     if not quick:
-        for precision in ("fp32", "bf16"):
-            r = train_speed(precision, True, steps=steps, repeats=repeats)
-            by_mode[f"{precision}_compiled"] = r["steps_per_s"]
-            out[f"compile_s_{precision}"] = r["first_call_s"]
+        for p in ("fp32", "bf16"):  # not `precision`: the 2-thread and per-network figures below use the preset's
+            r = train_speed(p, True, steps=steps, repeats=repeats)
+            by_mode[f"{p}_compiled"] = r["steps_per_s"]
+            out[f"compile_s_{p}"] = r["first_call_s"]
         other = 2 if cpu.speed.threads == 1 else 1  # the preset's mode with the other thread count
         r = train_speed(precision, cpu.speed.compile, steps=steps, repeats=repeats, threads=other)
         by_mode[f"{main}_{other}_threads"] = r["steps_per_s"]
