@@ -606,6 +606,34 @@ def test_bench_train_section_quick():
         assert 0 < out["collect_config_trained"]["active_uavs_per_env"] <= 6
 
 
+@pytest.mark.parametrize("native", ["fp32", "bf16"])
+def test_bench_train_section_times_each_mode_in_its_own_precision(monkeypatch, native):
+    """The full train section (timings faked): the compiled figures in both precisions, the 2-thread and
+    per-network figures in the precision the cpu preset resolves to here, each labelled by it."""
+    import types
+
+    import agents.bench as bench
+
+    calls = []
+
+    def fake_speed(precision, compile, steps, repeats, threads=1, variant="global_local+centering"):
+        calls.append((precision, compile, threads, variant))
+        return {"steps_per_s": 1.0, "first_call_s": 0.0}
+
+    monkeypatch.setattr(bench, "resolve_precision", lambda p: native)
+    monkeypatch.setattr(bench, "train_speed", fake_speed)
+    monkeypatch.setattr(bench, "interleaved_train_speeds",
+                        lambda modes, steps, rounds: {m: {"steps_per_s": 1.0, "runs": [1.0]} for m in modes})
+    monkeypatch.setattr(bench, "collect_speed", lambda *a, **k: {
+        "transitions_per_s": 1.0, "num_envs": 32, "precision": native, "active_uavs_per_env": 2.0, "ms_per_step": 1.0})
+    out = bench.section(types.SimpleNamespace(quick=False, repeats=1))
+    assert ("fp32", True, 1, "global_local+centering") in calls and ("bf16", True, 1, "global_local+centering") in calls
+    assert (native, False, 2, "global_local+centering") in calls
+    assert {c for c in calls if c[3] != "global_local+centering"} == {
+        (native, False, 1, v) for v in ("none", "global_local", "centering")}
+    assert f"{native}_eager_2_threads" in out["train_steps_per_s_by_mode"] and out["precision_chosen"] == native
+
+
 def test_bench_ab_compares_the_working_tree_with_a_revision():
     """`python -m agents.bench ab --rev REV`: both versions measured, alternating; bad input named."""
     from agents.bench import ab_compare
