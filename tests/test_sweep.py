@@ -184,18 +184,20 @@ def test_dry_run_prints_runs_and_cost_from_the_bench_file(tmp_path, capsys):
     assert "192 cells (4 variants x 4 penalties x 4 difficulties x 3 seeds)" in text
     assert "runs: 192 (192 to run), 200,000 gradient steps each, 38,400,000 in all" in text
     assert f"{rate:.2f} gradient steps/s" in text and bench_file.name in text
-    # each network at its own measured rate where the bench file has one (48 cells per variant)
-    measured = bench.get("train_steps_per_s_by_variant", {}) if mode == bench["train_config"]["mode"] else {}
-    by_variant = {v: measured.get(v, rate) for v in ("none", "global_local", "centering")}
-    by_variant["global_local+centering"] = rate
-    assert f"{sum(48 * 200_000 / r for r in by_variant.values()) / 3600:,.1f} run-hours" in text
+    def run_hours(mode, steps):  # each network at its own measured rate where the file has one (48 cells each)
+        rate = bench["train_steps_per_s_by_mode"][mode]
+        measured = bench.get("train_steps_per_s_by_variant", {}) if mode == bench["train_config"]["mode"] else {}
+        by_variant = {v: measured.get(v, rate) for v in ("none", "global_local", "centering")}
+        by_variant["global_local+centering"] = rate
+        return f"{sum(48 * steps / r for r in by_variant.values()) / 3600:,.1f} run-hours"
+
+    assert run_hours(mode, 200_000) in text
     assert "no GPU rate measured" in text
     assert "global_local+centering__shortest_path__d1-1__s0" in text
     assert not out.exists()  # a dry run writes nothing
     # the paper preset is fp32: its own measured mode
     assert sweep.main_sweep(["--dry-run", "--out", str(out), "--preset", "paper"]) == 0
-    fp32 = bench["train_steps_per_s_by_mode"]["fp32_eager"]
-    assert f"{192 * 3_000_000 / fp32 / 3600:,.1f} run-hours" in capsys.readouterr().out
+    assert run_hours("fp32_eager", 3_000_000) in capsys.readouterr().out
     # a user-measured (e.g. GPU) rate
     assert sweep.main_sweep(["--dry-run", "--out", str(out), "--rate", "500", "--gpus-per-run", "1",
                              "--variants", "none", "--seeds", "0"]) == 0
