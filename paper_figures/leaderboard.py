@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import csv
 import functools
-import hashlib
 import json
 import shlex
 from dataclasses import dataclass, field
@@ -35,6 +34,7 @@ from pathlib import Path
 
 from benchmark.env import WORLD_PRESETS
 
+from .experiments import file_sha256
 from .readme import markers
 
 __all__ = ["BEGIN", "END", "KINDS", "Row", "load_rows", "cells", "render", "missing_commands", "update"]
@@ -150,11 +150,7 @@ def _sha256(path: Path) -> str:
 
 @functools.lru_cache(maxsize=32)
 def _sha256_of(path: str, size: int, mtime_ns: int) -> str:  # size and mtime: a replaced file is hashed again
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+    return file_sha256(path)
 
 
 def cells(results: str | Path, row: Row, world: str, proto: Protocol | None = None) -> dict[int, tuple[float, float]]:

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pandas as pd
 
+from .tables import read_summary
+
 __all__ = ["ReadmeError", "update_region", "table2_region", "update_table2"]
 
 
@@ -54,7 +56,7 @@ UAVS = (2, 3, 4, 5, 6)
 def _summary(results: Path) -> pd.DataFrame:
     path = Path(results) / "table2" / "summary.csv"
     try:
-        return pd.read_csv(path, dtype={"difficulty": str}, keep_default_na=False, na_values=[""])
+        return read_summary(path)
     except OSError as err:
         raise ReadmeError(f"cannot read {path}: {err.strerror or err}; run `make table2`") from None
 

@@ -8,7 +8,7 @@ Every module of the project belongs to one layer and imports only the layers `LA
 - `suite/`, the composition root: all of the above (it alone wires names to implementations), not
   `paper_figures/`;
 - `paper_figures/`: the world, the harness and `suite` (stage 1 builds its policies through
-  `suite.registry`); stage 2 (`paper_figures/figures.py`, `tables.py`, `energy_figure.py`, `leaderboard.py`) imports no
+  `suite.registry`); stage 2 (`paper_figures/figures.py`, `tables.py`, `energy_figure.py`, `leaderboard.py`, `readme.py`) imports no
   policy implementation and not `suite`;
 - the door `benchmark/__main__.py` (`python -m benchmark`): `suite.__main__` and nothing else of the
   project. It is the one module below `suite/` that imports it.
@@ -32,7 +32,7 @@ NOT_PROJECT = ("tests", "results", "runs", "docs", "mk", "build")
 DOOR = "benchmark/__main__.py"
 RECORDING = "benchmark/recording.py"
 STAGE_2 = ("paper_figures/figures.py", "paper_figures/tables.py", "paper_figures/energy_figure.py",
-           "paper_figures/leaderboard.py")
+           "paper_figures/leaderboard.py", "paper_figures/readme.py")
 LAYERS = {
     "world": {"world"},
     "harness": {"world", "harness"},
