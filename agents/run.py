@@ -43,8 +43,8 @@ from agents.config import TrainConfig, config_from_dict, with_overrides
 from agents.run_folder import default_run_dir, git_info, refuse_existing_run
 from agents.trainer import Trainer
 
-__all__ = ["train", "resume", "train_cell", "continue_from_policy", "CONTINUE_EPISODE_OFFSET", "CONTINUE_FIXED",
-           "RUN_CHANGES"]
+__all__ = ["train", "resume", "train_cell", "continue_from_policy", "continued_config", "CONTINUE_EPISODE_OFFSET",
+           "CONTINUE_FIXED", "RUN_CHANGES"]
 
 
 def train(cfg: TrainConfig, run_dir: str | Path | None = None, progress: bool | None = None, argv=None,
@@ -109,16 +109,19 @@ RUN_CHANGES = ("total_gradient_steps", "device", "threads")
 
 
 def train_cell(cfg: TrainConfig, run_dir: str | Path, progress: bool | None = None, argv=None, keep=(),
-               clear_unstarted: bool = False) -> tuple[str, int]:
+               clear_unstarted: bool = False, continue_from: str | Path | None = None) -> tuple[str, int]:
     """Make `run_dir`'s run of `cfg`, whatever state it is in; returns (what was done, gradient steps of
     its newest checkpoint).
 
     finished (policy.pt exists): nothing is done. Started (a checkpoint exists): resumed, after checking
     that it was started with `cfg` (a ValueError names the fields that differ; only RUN_CHANGES may).
-    New: trained from scratch; a folder that holds files but no checkpoint is refused (FileExistsError),
-    or emptied but for `keep` with clear_unstarted (the sweep's cells: what a run killed before its first
-    checkpoint left)."""
+    New: trained from scratch, or with `continue_from` (a published run) continued from it
+    (`continue_from_policy`, whose config `continued_config(continue_from, cfg)` must be `cfg`); a folder
+    that holds files but no checkpoint is refused (FileExistsError), or emptied but for `keep` with
+    clear_unstarted (the sweep's cells: what a run killed before its first checkpoint left)."""
     run_dir = Path(run_dir)
+    if continue_from is not None and continued_config(continue_from, cfg) != cfg:
+        raise ValueError(f"cfg is not a continuation of {continue_from}: pass continued_config({continue_from!s}, cfg)")
     if (run_dir / "policy.pt").is_file():
         action = "training skipped (policy.pt exists)"
     elif run_dir.is_dir() and checkpoint_paths(run_dir):
@@ -138,8 +141,15 @@ def train_cell(cfg: TrainConfig, run_dir: str | Path, progress: bool | None = No
             for p in run_dir.iterdir():
                 if p.name not in keep:
                     shutil.rmtree(p) if p.is_dir() else p.unlink()
-        train(cfg, run_dir, progress=progress, argv=argv, keep=keep)
-        action = "trained"
+        if continue_from is None:
+            train(cfg, run_dir, progress=progress, argv=argv, keep=keep)
+            action = "trained"
+        else:
+            start = _continue_recipe(continue_from, cfg)
+            continue_from_policy(continue_from, run_dir, total_gradient_steps=cfg.total_gradient_steps,
+                                 progress=progress, device=cfg.device, threads=cfg.speed.threads, argv=argv,
+                                 overrides=start, keep=keep)
+            action = f"continued from {continue_from}"
     paths = checkpoint_paths(run_dir)
     return action, (paths[-1][0] if paths else 0)
 
@@ -157,9 +167,40 @@ CONTINUE_FIXED = ("variant", "episode", "penalty", "difficulty", "world", "globa
                   "env_first_episode")
 
 
+def _published_config(published_dir: str | Path) -> tuple[TrainConfig, dict]:
+    agent = Path(published_dir) / "agent.pt"
+    if not agent.is_file():
+        raise CheckpointError(f"continue_from={str(published_dir)!r} has no agent.pt (a folder written by publish_run)")
+    body = load_checkpoint(agent, POLICY_FORMAT)
+    return config_from_dict(body["config"]), body
+
+
+def continued_config(published_dir: str | Path, cfg: TrainConfig) -> TrainConfig:
+    """The config of a run that continues the published run in `published_dir` with `cfg`'s recipe:
+    `cfg`, whose problem and network (`CONTINUE_FIXED`) must be the published run's (a ValueError names
+    those that differ), with the continued episode range (env_first_episode + CONTINUE_EPISODE_OFFSET)."""
+    src, _ = _published_config(published_dir)
+    have, want = src.to_dict(), cfg.to_dict()
+    differ = [f"{k} (published {have.get(k)!r}, asked {want.get(k)!r})" for k in CONTINUE_FIXED
+              if k != "env_first_episode" and have.get(k) != want.get(k)]
+    if differ:
+        raise ValueError(f"a continuation of {published_dir} keeps its problem and network; these differ: "
+                         f"{'; '.join(differ)}")
+    return with_overrides(cfg, env_first_episode=src.env_first_episode + CONTINUE_EPISODE_OFFSET)
+
+
+def _continue_recipe(published_dir: str | Path, cfg: TrainConfig) -> dict:
+    """The overrides that turn the published run's config into `cfg` (a `continued_config`), for
+    `continue_from_policy`: every field but the fixed ones and the run changes."""
+    src, _ = _published_config(published_dir)
+    have = src.to_dict()
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in cfg.to_dict().items()
+            if k not in CONTINUE_FIXED and k not in RUN_CHANGES and have.get(k) != v}
+
+
 def continue_from_policy(published_dir: str | Path, run_dir: str | Path, total_gradient_steps: int | None = None,
                          progress: bool | None = None, device: str | None = None, threads: int | None = None,
-                         argv=None, overrides: dict | None = None) -> Path:
+                         argv=None, overrides: dict | None = None, keep=()) -> Path:
     """Continue a published run (`publish_run`'s folder: agent.pt + its run record) into a new run folder,
     when its training checkpoint and replay buffer are gone. Inexact by construction:
 
@@ -173,15 +214,13 @@ def continue_from_policy(published_dir: str | Path, run_dir: str | Path, total_g
     The new folder is an ordinary run folder: `--resume` and `publish` work on it.
 
     overrides: recipe fields to change for the continuation (e.g. a temperature schedule); the fields
-    that define the problem or the network (`CONTINUE_FIXED`) cannot change.
+    that define the problem or the network (`CONTINUE_FIXED`) cannot change. keep: files the caller
+    already put in run_dir (as in `train`).
     """
     src, run_dir = Path(published_dir), Path(run_dir)
     agent = src / "agent.pt"
-    if not agent.is_file():
-        raise CheckpointError(f"continue_from={str(src)!r} has no agent.pt (a folder written by publish_run)")
-    refuse_existing_run(run_dir)
-    body = load_checkpoint(agent, POLICY_FORMAT)
-    cfg = config_from_dict(body["config"])
+    cfg, body = _published_config(src)
+    refuse_existing_run(run_dir, keep)
     fixed = sorted(set(overrides or {}) & set(CONTINUE_FIXED))
     if fixed:
         raise ValueError(f"a continued run keeps its problem and network: {', '.join(fixed)} cannot be changed "
@@ -195,7 +234,7 @@ def continue_from_policy(published_dir: str | Path, run_dir: str | Path, total_g
         raise ValueError(f"the export is at gradient step {step}, already at total_gradient_steps="
                          f"{cfg.total_gradient_steps}; pass a larger --steps")
 
-    with _removed_unless_checkpointed(run_dir):
+    with _removed_unless_checkpointed(run_dir, keep):
         trainer = Trainer(cfg, run_dir, progress)
         check_same_network(network_info(trainer.online), body["network"], agent)
         weights = {k: v.to(torch.float32) for k, v in body["online"].items()}

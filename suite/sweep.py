@@ -52,7 +52,8 @@ SWEEP_VERSION = 1
 
 GRID_KEYS = ("variants", "penalties", "difficulties", "seeds")
 """The axes of the grid; a rerun may extend them."""
-SETTING_KEYS = ("preset", "world", "steps", "set", "episodes", "uavs", "eval_seed")
+SETTING_KEYS = ("preset", "world", "steps", "set", "continue_from", "episodes", "uavs", "eval_seed",
+                "action_selections")
 """What every cell of a sweep shares; a rerun into the same folder must agree on every one."""
 RUN_KEYS = ("backend", "workers", "address", "cpus_per_run", "gpus_per_run", "retries", "rate")
 """How this invocation runs (may differ between reruns)."""
@@ -61,6 +62,12 @@ CONFIG_KEYS = GRID_KEYS + SETTING_KEYS + RUN_KEYS + ("out",)
 DIFFICULTIES = ((1, 1), (1, 2), (2, 1), (2, 2))
 DEFAULT_SEEDS = (0, 1, 2)
 DEFAULT_UAVS = (2, 3, 4, 5, 6)
+DEFAULT_ACTION_SELECTIONS = ("greedy", "softmax:0.1")
+"""Each trained policy is evaluated under each: argmax, and the paper's Eq. 28 soft-max (beta = 0.1)."""
+LEGACY_ACTION_SELECTIONS = ("greedy",)
+"""What a sweep folder recorded before its settings held action_selections was evaluated with."""
+LEGACY_SETTINGS = {"continue_from": None, "action_selections": list(LEGACY_ACTION_SELECTIONS)}
+"""The settings a sweep.json written before they existed stands for."""
 BACKENDS = ("local", "ray")
 RESERVED_FIELDS = {
     "preset": "--preset", "variant": "--variants", "penalty": "--penalties", "difficulty": "--difficulties",
@@ -253,14 +260,34 @@ def resolve(args: argparse.Namespace) -> dict:
         overrides = dict(sorted(overrides.items()))
     else:
         overrides = _overrides(old.get("set") or {})
+    continue_from = pick("continue_from", None)[0]
+    if continue_from is not None and not (Path(continue_from) / "agent.pt").is_file():
+        raise SweepError(f"--continue-from={continue_from!r} holds no agent.pt (a published run folder, e.g. "
+                         "results/checkpoints/table2/global_local+centering)")
+    start_step = 0
+    if continue_from is not None:
+        from agents.checkpoint import POLICY_FORMAT, load_checkpoint
+
+        start_step = int(load_checkpoint(Path(continue_from) / "agent.pt", POLICY_FORMAT)["counters"]["grad_steps"])
+        if start_step >= steps:
+            raise SweepError(f"--steps={steps}: the run in --continue-from {continue_from} is already at gradient "
+                             f"step {start_step}")
+    selections = pick("action_selections", list(LEGACY_ACTION_SELECTIONS if stored else DEFAULT_ACTION_SELECTIONS))[0]
+    selections = list(dict.fromkeys(_as_list(selections)))
+    try:
+        from benchmark.policy import ActionSelection
+
+        selections = [str(ActionSelection.parse(a)) for a in selections]
+    except ValueError as err:
+        raise SweepError(f"--action-selections: {err}") from None
     episodes = _ints("--episodes", [pick("episodes", 100)[0]], lo=1)[0]
     uavs = sorted(_ints("--uavs", pick("uavs", list(DEFAULT_UAVS))[0], lo=1, hi=6))
     eval_seed = _ints("--eval-seed", [pick("eval_seed", 0)[0]], lo=0)[0]
-    settings = {"preset": preset, "world": world, "steps": steps, "set": overrides, "episodes": episodes,
-                "uavs": uavs, "eval_seed": eval_seed}
+    settings = {"preset": preset, "world": world, "steps": steps, "set": overrides, "continue_from": continue_from,
+                "episodes": episodes, "uavs": uavs, "eval_seed": eval_seed, "action_selections": selections}
     if stored:
         for key in SETTING_KEYS:
-            if key in old and old[key] != settings[key]:
+            if (key in old or key in LEGACY_SETTINGS) and old.get(key, LEGACY_SETTINGS.get(key)) != settings[key]:
                 flag = "--set" if key == "set" else "--" + key.replace("_", "-")
                 raise SweepError(f"{flag}={settings[key]!r} differs from the sweep in {out} ({old[key]!r}); every "
                                  "cell of a sweep shares its settings: use another --out")
@@ -310,9 +337,18 @@ def resolve(args: argparse.Namespace) -> dict:
                               total_gradient_steps=steps, threads=cpus, device=device, **overrides)
         except (TypeError, ValueError) as err:
             raise SweepError(f"--set: {err}") from None
+        if continue_from is not None:
+            from agents.run import continued_config
+
+            try:
+                cfg = continued_config(continue_from, cfg)
+            except ValueError as err:
+                raise SweepError(f"--continue-from: {err}") from None
         return {"id": cell_id(v, p, d, s), "variant": v, "penalty": p, "difficulty": [int(d[0]), int(d[1])],
                 "seed": int(s), "config": cfg.to_dict(),
-                "evaluation": {"episodes": episodes, "uavs": uavs, "seed": eval_seed, "world": world},
+                "continue_from": continue_from, "start_step": start_step,
+                "evaluation": {"episodes": episodes, "uavs": uavs, "seed": eval_seed, "world": world,
+                               "action_selections": selections},
                 "threads": cpus, "device": device}
 
     selected = [make_cell(v, p, d, s) for v, p, d, s in itertools.product(variants, penalties, difficulties, seeds)]
@@ -414,20 +450,28 @@ def _train_cell(cell: dict, run_dir: Path) -> tuple[str, int]:
 
     cfg = config_from_dict(cell["config"])
     torch.set_num_threads(max(1, int(cell["threads"])))
-    return train_cell(cfg, run_dir, progress=False, keep=("sweep.log",), clear_unstarted=True)
+    return train_cell(cfg, run_dir, progress=False, keep=("sweep.log",), clear_unstarted=True,
+                      continue_from=cell.get("continue_from"))
 
 
 def _evaluate_cell(cell: dict, run_dir: Path, gradient_steps: int):
-    """Per-episode results of the cell's policy.pt on its world, penalty and difficulty."""
+    """Per-episode results of the cell's policy.pt on its world, penalty and difficulty, under each of
+    its action selections (seeded by the evaluation seed, as `python -m benchmark evaluate --seed`)."""
+    import pandas as pd
+
     from benchmark.env import EpisodeSpec
     from benchmark.evaluate import evaluate
     from suite.registry import make_policy
 
     ev = cell["evaluation"]
-    policy = make_policy("rtn", checkpoint=str(run_dir / "policy.pt"), device=cell["device"])
     spec = EpisodeSpec(ev["world"], cell["penalty"], tuple(cell["difficulty"]))
-    df = evaluate(policy, spec=spec, uavs=ev["uavs"], episodes=ev["episodes"], seed=ev["seed"], progress=False)
-    df = df.rename(columns={"seed": "eval_seed"})
+    frames = []
+    for selection in ev.get("action_selections", LEGACY_ACTION_SELECTIONS):
+        policy = make_policy("rtn", checkpoint=str(run_dir / "policy.pt"), device=cell["device"], seed=ev["seed"],
+                             action_selection=selection)
+        frames.append(evaluate(policy, spec=spec, uavs=ev["uavs"], episodes=ev["episodes"], seed=ev["seed"],
+                               progress=False))
+    df = pd.concat(frames, ignore_index=True).rename(columns={"seed": "eval_seed"})
     front = {"cell": cell["id"], "preset": cell["config"]["preset"], "variant": cell["variant"],
              "penalty": cell["penalty"], "difficulty": f"{cell['difficulty'][0]},{cell['difficulty'][1]}",
              "world": ev["world"], "train_seed": cell["seed"], "gradient_steps": int(gradient_steps)}
@@ -756,7 +800,7 @@ def cost_lines(plan: dict, todo_ids, parallel: int | None) -> list[str]:
         return ["cost: no cells"]
     n, todo_ids = len(cells), set(todo_ids)
     todo = sum(c["id"] in todo_ids for c in cells)
-    steps_of = [int(c["config"]["total_gradient_steps"]) for c in cells]
+    steps_of = [int(c["config"]["total_gradient_steps"]) - int(c.get("start_step", 0)) for c in cells]
     all_steps = sum(steps_of)
     lines = ["cost (gradient steps only; collection, the trainer's own evaluations and the sweep's evaluation "
              "come on top):"]
@@ -878,8 +922,10 @@ def gather(out: Path) -> dict:
 def _summaries(episodes, sweep: dict):
     import pandas as pd
 
-    keys = ["variant", "penalty", "difficulty", "uavs"]
+    keys = ["variant", "action_selection", "penalty", "difficulty", "uavs"]
     order = _canonical_order(sweep)
+    if not episodes.empty:
+        episodes = episodes.assign(action_selection=episodes["action_selection"].fillna("greedy").astype(str))
     seed_cols = ["preset", "world", "gradient_steps", "cell", "train_seed"]
     per_seed_columns = keys + ["train_seed", "cell", "preset", "world", "gradient_steps", "episodes",
                                "exploration_rate", "return_rate", "returned", "launched", "crashed"]
@@ -893,7 +939,8 @@ def _summaries(episodes, sweep: dict):
         per_seed["return_rate"] = [r / l if l else math.nan for r, l in zip(per_seed["returned"], per_seed["launched"])]
         per_seed = per_seed[per_seed_columns]
         rank = per_seed.assign(**{f"_{k}": per_seed[k].map(order[k]) for k in order})
-        rank = rank.sort_values(by=["_variant", "_penalty", "_difficulty", "uavs", "train_seed"], kind="stable")
+        rank = rank.sort_values(by=["_variant", "action_selection", "_penalty", "_difficulty", "uavs", "train_seed"],
+                                kind="stable")
         per_seed = per_seed.loc[rank.index].reset_index(drop=True)
     rows = []
     for group, part in (per_seed.groupby(keys, sort=False) if not per_seed.empty else []):
@@ -941,7 +988,10 @@ def _markdown(summary, sweep: dict, status: dict) -> str:
         "",
         f"Preset `{s['preset']}` ({s['steps']:,} gradient steps per run{'; ' + overrides if overrides else ''}), "
         f"world `{s['world']}`; each trained policy evaluated on {s['episodes']} episodes per UAV count "
-        f"(evaluation seed stream {s['eval_seed']}) with the penalty and difficulty it was trained with. "
+        f"(evaluation seed stream {s['eval_seed']}) with the penalty and difficulty it was trained with, under "
+        f"each action selection ({', '.join(s.get('action_selections', LEGACY_ACTION_SELECTIONS))})"
+        + (f"; every run continues the published run `{s['continue_from']}`, so the seeds differ only after its "
+           "gradient steps" if s.get("continue_from") else "") + ". "
         f"Cells: {done} done, {len(failed)} failed, {len(waiting)} not finished, of {len(status)}.",
         "",
         "Each entry: **mean over training seeds ± half-width of the 95 % Student-t interval** of the per-seed "
@@ -958,7 +1008,9 @@ def _markdown(summary, sweep: dict, status: dict) -> str:
     for penalty, diff in groups:
         part = summary[(summary["penalty"] == penalty) & (summary["difficulty"] == diff)]
         uavs = sorted(int(u) for u in part["uavs"].unique())
-        variants = sorted(part["variant"].unique(), key=lambda v: order["variant"].get(v, 99))
+        rows = sorted({(v, a) for v, a in zip(part["variant"], part["action_selection"])},
+                      key=lambda t: (order["variant"].get(t[0], 99), t[1]))
+        several = len({a for _, a in rows}) > 1
         dm, dt = diff.split(",")
         lines.append(f"## Penalty: {PENALTY_LABELS.get(penalty, penalty)}, difficulty [d_m, d_t] = [{dm}, {dt}]")
         lines.append("")
@@ -967,14 +1019,15 @@ def _markdown(summary, sweep: dict, status: dict) -> str:
             lines.append("")
             lines.append("| Map processing (Table 2) | " + " | ".join(f"{u} UAVs" for u in uavs) + " |")
             lines.append("|---|" + "---|" * len(uavs))
-            for v in variants:
+            for v, a in rows:
                 cells = []
                 for u in uavs:
-                    r = part[(part["variant"] == v) & (part["uavs"] == u)]
+                    r = part[(part["variant"] == v) & (part["action_selection"] == a) & (part["uavs"] == u)]
                     cells.append("–" if r.empty else _fmt_cell(float(r[metric].iloc[0]),
                                                                float(r[f"{metric}_ci_half_width"].iloc[0]),
                                                                int(r["seeds"].iloc[0])))
-                lines.append(f"| {VARIANT_LABELS.get(v, v)} | " + " | ".join(cells) + " |")
+                label = VARIANT_LABELS.get(v, v) + (f", {a}" if several else "")
+                lines.append(f"| {label} | " + " | ".join(cells) + " |")
             lines.append("")
     if failed or waiting:
         lines += ["## Cells not in the tables", ""]
@@ -1014,9 +1067,16 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--steps", type=int, default=None, help="total gradient steps per run (default: the preset's)")
     s.add_argument("--set", nargs="+", action="extend", default=None, metavar="KEY=VALUE",
                    help="other TrainConfig overrides, e.g. --set eval_episodes=0 checkpoint_interval=5000")
+    s.add_argument("--continue-from", default=None, metavar="PUBLISHED_DIR", dest="continue_from",
+                   help="every cell continues this published run (agent.pt + run record) with the preset's recipe "
+                        "instead of training from scratch (agents.run.continue_from_policy); its variant, penalty "
+                        "and difficulty must be the grid's")
     s.add_argument("--episodes", type=int, default=None, help="evaluation episodes per UAV count (default 100)")
     s.add_argument("--uavs", type=int, nargs="+", default=None, help="evaluation UAV counts (default 2 3 4 5 6)")
     s.add_argument("--eval-seed", type=int, default=None, help="evaluation episode stream (default 0)")
+    s.add_argument("--action-selections", nargs="+", default=None, metavar="SEL", dest="action_selections",
+                   help="evaluate each policy under each: greedy, softmax:BETA (Eq. 28), epsilon:EPS "
+                        f"(default {' '.join(DEFAULT_ACTION_SELECTIONS)})")
     r = p.add_argument_group("running")
     r.add_argument("--out", default=None, help="the sweep folder (default runs/sweep)")
     r.add_argument("--config", default=None, metavar="FILE", help="JSON file with any of these keys (see docs)")
