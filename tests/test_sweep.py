@@ -24,6 +24,7 @@ from suite import sweep
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ["--preset", "smoke", "--world", "tight", "--steps", "60", "--penalties", "shortest_path",
          "--difficulties", "1,1", "--episodes", "2", "--uavs", "2", "3",
+         "--action-selections", "greedy",
          "--set", "eval_episodes=0", "checkpoint_interval=20", "keep_checkpoints=1"]
 VARIANTS = ["global_local", "global_local+centering"]
 GRID = [*SMOKE, "--variants", *VARIANTS, "--seeds", "0", "1"]
@@ -268,6 +269,46 @@ def test_summary_has_across_seed_mean_and_t_interval(local):
     assert "### Exploration rate (%)" in md and "### Return rate (%)" in md and "Student-t" in md
     assert "| Global-Local + Centering (RTN-Explorer) |" in md and "| Global-Local |" in md
     assert "(n=2)" in md and "| 2 UAVs | 3 UAVs |" in md
+
+
+def test_continued_sweep_goes_on_from_a_published_run_under_each_action_selection(local, tmp_path, capsys):
+    from agents.checkpoint import publish_run
+    from agents.run import CONTINUE_EPISODE_OFFSET
+
+    out, _ = local
+    base = out / "runs" / SMALL_IDS[0]
+    published = tmp_path / "published"
+    publish_run(base, published)
+    argv = list(SMALL)  # one seed, 20 gradient steps beyond the published 60, both action selections
+    i = argv.index("--action-selections")
+    argv[i + 1:i + 2] = ["greedy", "softmax:0.1"]
+    argv[argv.index("--steps") + 1] = "80"
+    i = argv.index("--seeds")
+    argv[i + 1:i + 3] = ["5"]
+    cont = tmp_path / "continued"
+    assert sweep.main_sweep([*argv, "--continue-from", str(published), "--out", str(cont), "--workers", "1"]) == 0
+    cid = sweep.cell_id("global_local", "shortest_path", (1, 1), 5)
+    rec = json.loads((cont / "cells" / f"{cid}.json").read_text())
+    assert rec["action"] == f"continued from {published}" and rec["gradient_steps"] == 80
+    config = json.loads((cont / "runs" / cid / "config.json").read_text())
+    base_config = json.loads((base / "config.json").read_text())
+    assert config["train"]["seed"] == 5
+    assert config["train"]["env_first_episode"] == base_config["train"]["env_first_episode"] + CONTINUE_EPISODE_OFFSET
+    assert config["resumes"][-1]["grad_step"] == 60 and "from_policy_export" in config["resumes"][-1]
+    df = pd.read_csv(cont / "episodes.csv", dtype={"difficulty": str})
+    assert df.groupby("action_selection").size().to_dict() == {"greedy": 4, "softmax:0.1": 4}
+    summary = pd.read_csv(cont / "summary.csv", dtype={"difficulty": str})
+    assert sorted(summary["action_selection"]) == ["greedy", "greedy", "softmax:0.1", "softmax:0.1"]
+    md = (cont / "summary.md").read_text()
+    assert "| Global-Local, greedy |" in md and "| Global-Local, softmax:0.1 |" in md
+    assert f"continues the published run `{published}`" in md
+    # a continuation keeps the published run's problem: another variant is refused, naming the flag
+    other = [*argv, "--continue-from", str(published), "--out", str(tmp_path / "other")]
+    other[other.index("--variants") + 1] = "none"
+    with pytest.raises(SystemExit):
+        sweep.main_sweep(other)
+    err = capsys.readouterr().err
+    assert "--continue-from" in err and "variant (published 'global_local', asked 'none')" in err
 
 
 def test_rerun_skips_finished_cells_without_training(local, capsys):
