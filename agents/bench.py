@@ -329,8 +329,14 @@ def ab_compare(rev: str, rounds: int = 3, threads: int = 1, what: tuple[str, ...
     subprocess.run(["git", "worktree", "add", "--detach", "-f", str(tmp), sha], cwd=ROOT, check=True,
                    capture_output=True)
     trees = {"working_tree": ROOT, "rev": tmp}
+    import torch
+
+    from agents.fast.kernels import cpu_model
+
     out: dict = {"rev": rev, "rev_commit": sha, "working_tree_commit": head, "working_tree_dirty": dirty,
-                 "threads": threads, "rounds": rounds}
+                 "threads": threads, "rounds": rounds,
+                 "machine": {"cpu": cpu_model(), "cores": os.cpu_count(), "torch": str(torch.__version__),
+                             "kernels": kernels().to_dict(), "precision": resolve_precision("auto")}}
     try:
         for w in what:
             runs: dict[str, list[float]] = {k: [] for k in trees}

@@ -177,13 +177,9 @@ def bench_eval(quick: bool = False, repeats: int = 5) -> dict:
 
 
 def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
+    from agents.fast.kernels import cpu_model
+
+    return cpu_model()
 
 
 def machine() -> dict:

@@ -647,6 +647,9 @@ def test_bench_ab_compares_the_working_tree_with_a_revision():
     for tree in ("working_tree", "rev"):
         assert len(out["train"][tree]["runs"]) == 1 and out["train"][tree]["median"] > 0
     assert out["train"]["median_ratio"] > 0
+    from agents.fast.kernels import cpu_flags
+    assert out["machine"]["cpu"] and out["machine"]["kernels"]["cpu_flags"] == cpu_flags()  # what it ran on
+    assert out["machine"]["precision"] in ("bf16", "fp32")
     for kwargs, needle in (({"rev": "no-such-rev"}, "not a git revision"), ({"rev": "HEAD", "rounds": 0}, "rounds"),
                            ({"rev": "HEAD", "what": ("eval",)}, "allowed values")):
         with pytest.raises(ValueError, match=needle):

@@ -23,7 +23,7 @@ from typing import Callable
 import torch
 import torch.nn.functional as F
 
-__all__ = ["PORTABLE_ENV", "Kernels", "kernels", "probe", "portable_forced", "cpu_flags", "bf16_native",
+__all__ = ["PORTABLE_ENV", "Kernels", "kernels", "probe", "portable_forced", "cpu_flags", "cpu_model", "bf16_native",
            "resolve_precision", "PRECISION_CHOICES"]
 
 #: Environment variable that forces the portable path (any value but "" and "0").
@@ -51,6 +51,19 @@ def cpu_flags() -> list[str]:
             have = set(line.split(":", 1)[1].split())
             return [f for f in RELEVANT_FLAGS if f in have]
     return []
+
+
+def cpu_model() -> str:
+    """The CPU's model name (/proc/cpuinfo's "model name"; else platform.processor() or the machine type)."""
+    import platform
+
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 @dataclass(frozen=True)
