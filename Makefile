@@ -22,7 +22,7 @@ PORTABLE_TESTS := tests/test_kernels.py tests/test_network.py tests/test_flatten
 	tests/test_fused_update.py tests/test_agent_policy.py tests/test_action_mask.py
 
 test: $(STAMP)
-	$(PYTHON) -m pytest -q
+	$(PYTHON) -m pytest -q --durations=15
 	RTN_EXPLORER_PORTABLE=1 $(PYTHON) -m pytest -q $(PORTABLE_TESTS)
 
 test-portable: $(STAMP)

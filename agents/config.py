@@ -443,12 +443,9 @@ out the minibatch noise in Q; over those 20,000 steps the weights are Polyak-ave
 about the last 2,000 steps), and the average is what is evaluated and exported. Differences from
 `cpu`: total_gradient_steps 220,000; temperature_final, temperature_decay_start,
 temperature_decay_steps; lr_final, lr_decay_start, lr_decay_steps; weight_average,
-weight_average_start. The best recipe of results/recipe/recipe.md (candidates `lrdecay` and `wavg`:
-the committed `cpu` agent continued this way, two training seeds each, on the validation stream):
-greedy loops in 5.0 and 3.3 % of the UAVs with the average (7.3 and 2.9 % without; `cpu`: 14.8 %),
-Eq. 28 return 99.2-100 % at 2, 4 and 6 UAVs. Not yet the recipe the greedy targets ask for (loops
-under 1 %), and not yet run from scratch: there the replay buffer and Adam carry over at step 200,000,
-where the continuations restarted them."""
+weight_average_start. Chosen on the validation stream (results/recipe/recipe.md); the headline agents
+(results/cpu_anneal/, `make headline`) continue the `cpu` agent of Table 2 with these last 20,000
+steps, where a run from scratch would carry its replay buffer and Adam state over step 200,000."""
 
 SMOKE = with_overrides(
     PAPER,

@@ -22,6 +22,9 @@
 #                                      (100 episodes of seed 0 at 2-6 UAVs, paper and tight worlds) into
 #                                      results/leaderboard/<world>/<row>.csv, then rewrite the README's table from
 #                                      results/ (stage 2: python -m paper_figures leaderboard); JOBS, THREADS as above
+#   make headline                      RTN-Explorer with the cpu_anneal recipe, HEADLINE_SEEDS=0 1 2 through the sweep
+#                                      (each continues the Table 2 agent), HEADLINE_EPISODES=200 test episodes per
+#                                      UAV count, greedy and Eq. 28 -> results/cpu_anneal/ and the README's headline
 #   make thresholds                    results/thresholds.csv from the full evaluation (N_CI=10 episodes)
 #   make check-thresholds              CI: shipped checkpoints + frontier on N_CI seeded episodes (JOBS worker
 #                                      processes); fails on a shortfall
@@ -76,7 +79,7 @@ $(foreach d,$(PF_FIG5_AGENTS),$(eval $(call pf_agent,fig5,$(d),global_local+cent
 # The energy-budget sweep's agent trained where the budget binds (results/energy/sweep.json, entry rtn_tight).
 $(eval $(call pf_agent,energy,tight,global_local+centering,shortest_path,1 1,fp32,--world tight))
 
-.PHONY: table2 fig3 fig4 fig5 fig3-5 reproduce results-index thresholds check-thresholds train-table2 train-fig4 train-fig5 \
+.PHONY: table2 fig3 fig4 fig5 fig3-5 reproduce headline results-index thresholds check-thresholds train-table2 train-fig4 train-fig5 \
 	fig-energy train-fig-energy leaderboard
 
 train-table2: $(STAMP) $(foreach v,$(PF_TABLE2_AGENTS) no_action_mask,$(RESULTS)/checkpoints/table2/$(v)/agent.pt)
@@ -112,6 +115,28 @@ fig-energy: $(STAMP)
 	$(PF) energy-sweep $(if $(ENERGY_EPISODES),--episodes $(ENERGY_EPISODES)) --threads $(THREADS) --jobs $(JOBS) \
 		--results $(RESULTS) --progress $(PF_REUSE_FLAG)
 	$(PF) fig-energy --results $(RESULTS)
+
+# ---- the headline: RTN-Explorer with the cpu_anneal recipe, one sweep cell per training seed, each a
+# continuation of the Table 2 agent (its last 20,000 gradient steps), evaluated on HEADLINE_EPISODES test
+# episodes per UAV count under greedy and Eq. 28; the sweep's tables, each seed's agent and its greedy
+# failure analysis go to results/cpu_anneal/ and results/checkpoints/cpu_anneal/s<seed>/ ------------------
+HEADLINE_SEEDS ?= 0 1 2
+HEADLINE_EPISODES ?= 200
+HEADLINE_SWEEP = $(RUNS)/sweep_cpu_anneal_continued
+HEADLINE_CELL = global_local+centering__shortest_path__d1-1__s
+headline: $(STAMP)
+	$(PYTHON) -m benchmark sweep --preset cpu_anneal --continue-from $(RESULTS)/checkpoints/table2/global_local+centering \
+		--variants global_local+centering --penalties shortest_path --difficulties 1,1 --seeds $(HEADLINE_SEEDS) \
+		--episodes $(HEADLINE_EPISODES) --eval-seed $(SEED) --workers $(JOBS) --out $(HEADLINE_SWEEP)
+	mkdir -p $(RESULTS)/cpu_anneal
+	cd $(HEADLINE_SWEEP) && cp sweep.json summary.csv summary.md per_seed.csv episodes.csv $(abspath $(RESULTS))/cpu_anneal/
+	set -e; for s in $(HEADLINE_SEEDS); do \
+		$(call PF_PUBLISH,$(HEADLINE_SWEEP)/runs/$(HEADLINE_CELL)$$s,$(RESULTS)/checkpoints/cpu_anneal/s$$s,fp32); done
+	for s in $(HEADLINE_SEEDS); do echo $$s; done | OMP_NUM_THREADS=$(THREADS) xargs -P $(JOBS) -I{} \
+		$(PYTHON) -m benchmark diagnose failures --checkpoint $(RESULTS)/checkpoints/cpu_anneal/s{}/agent.pt \
+			--action-selections greedy --uavs 2 3 4 5 6 --episodes $(HEADLINE_EPISODES) --seed $(SEED) \
+			--threads $(THREADS) --out $(RESULTS)/cpu_anneal/failures/s{} --force
+	$(PF_README)
 
 # ---- results/README.md: the published agents and bench files, generated from results/ -----------------
 results-index: $(STAMP)

@@ -11,7 +11,7 @@
                                                                     from results/energy/energy_sweep.csv alone
     leaderboard [--check] [--commands]                              README.md's leaderboard from results/ (stage 2;
                                                                     rows: results/leaderboard/rows.json)
-    readme [--check]                                                README.md's generated regions: Table 2, leaderboard
+    readme [--check]                                                README.md's generated regions: headline, Table 2, leaderboard
     list                                                            the registry and what exists
 
 Every command takes --results DIR (default ./results) and --registry FILE (default
@@ -117,8 +117,9 @@ def _parser() -> argparse.ArgumentParser:
     lb.add_argument("--readme", default=None, help="the file to rewrite (default: README.md beside the results folder)")
     _common(lb)
 
-    rd = sub.add_parser("readme", help="rewrite README.md's generated regions from results/: Table 2 (from "
-                                       "results/table2/summary.csv) and the leaderboard; --check: exit 1 if stale")
+    rd = sub.add_parser("readme", help="rewrite README.md's generated regions from results/: the headline (from "
+                                       "results/cpu_anneal/), Table 2 (from results/table2/summary.csv) and the "
+                                       "leaderboard; --check: exit 1 if stale")
     rd.add_argument("--check", action="store_true", help="only compare; exit 1 when a region is stale")
     rd.add_argument("--readme", default=None, help="the file to rewrite (default: README.md beside the results folder)")
     _common(rd)
@@ -199,9 +200,10 @@ def main(argv=None) -> int:
             return 1 if args.check and not current else 0
         if args.command == "readme":
             from .leaderboard import update
-            from .readme import update_table2
+            from .readme import update_headline, update_table2
             stale = []
-            for name, (path, current) in (("table2", update_table2(args.results, args.readme, check=args.check)),
+            for name, (path, current) in (("headline", update_headline(args.results, args.readme, check=args.check)),
+                                          ("table2", update_table2(args.results, args.readme, check=args.check)),
                                           ("leaderboard", update(args.results, args.readme, check=args.check))):
                 print(f"{path}: the {name} region is {'current' if current else ('stale' if args.check else 'written')}")
                 stale += [] if current else [name]

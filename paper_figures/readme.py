@@ -9,7 +9,8 @@ import pandas as pd
 
 from .tables import read_summary
 
-__all__ = ["ReadmeError", "update_region", "table2_region", "update_table2"]
+__all__ = ["ReadmeError", "update_region", "table2_region", "update_table2", "headline_region", "update_headline",
+           "HEADLINE"]
 
 
 class ReadmeError(ValueError):
@@ -118,3 +119,71 @@ def update_table2(results: str | Path = "results", readme: str | Path | None = N
     """Rewrite (or check) README.md's `table2` region from results/table2/summary.csv."""
     return update_region(readme if readme is not None else default_readme(results), "table2",
                          table2_region(results), check)
+
+
+HEADLINE = "cpu_anneal"
+"""results/<HEADLINE>/: the headline agents' sweep (`make headline`): summary.csv and per_seed.csv of
+`python -m benchmark sweep`, and failures/s<seed>/table.csv of `python -m benchmark diagnose failures`."""
+
+
+def _t_half(values) -> float:
+    """Half-width of the 95 % Student-t interval of the mean (NaN for fewer than 2 values)."""
+    from scipy import stats
+
+    n = len(values)
+    if n < 2:
+        return float("nan")
+    return float(stats.t.ppf(0.975, n - 1) * pd.Series(values).std(ddof=1) / n ** 0.5)
+
+
+def headline_region(results: str | Path = "results") -> str:
+    """README's headline table from results/cpu_anneal/: RTN-Explorer's exploration and return at 2-6
+    UAVs as the mean over its training seeds ± the 95 % t half-width, greedy and under Eq. 28, beside
+    the paper's (from results/table2/summary.csv), and the greedy loops (% of UAVs, pooled over seeds)."""
+    folder = Path(results) / HEADLINE
+    try:
+        per_seed = pd.read_csv(folder / "per_seed.csv")
+    except OSError as err:
+        raise ReadmeError(f"cannot read {folder / 'per_seed.csv'}: {err.strerror or err}; run `make headline`") from None
+    paper = _summary(Path(results))
+    seeds = sorted(int(s) for s in per_seed["train_seed"].unique())
+    uavs = [n for n in UAVS if (per_seed["uavs"] == n).any()]
+
+    def stat_row(label, selection, metric):
+        cells = []
+        for n in uavs:
+            x = per_seed[(per_seed["action_selection"] == selection) & (per_seed["uavs"] == n)][metric] * 100
+            half = _t_half(x.to_numpy())
+            cells.append("–" if x.empty else f"{x.mean():.1f} ± {half:.1f}" if half == half else f"{x.mean():.1f}")
+        return f"| {label} | " + " | ".join(cells) + " |"
+
+    def paper_row(label, metric):
+        p = _values(paper, RTN, metric, "paper_value")
+        return f"| {label} | " + " | ".join(f"{p[n]:.1f}" if n in p and p[n] == p[n] else "–" for n in uavs) + " |"
+
+    loops = []
+    for s in seeds:
+        path = folder / "failures" / f"s{s}" / "table.csv"
+        if path.is_file():
+            t = pd.read_csv(path)
+            loops.append(t[t["action_selection"] == "greedy"])
+    lines = ["| UAVs | " + " | ".join(map(str, uavs)) + " |", "|---" * (len(uavs) + 1) + "|"]
+    for metric, word in (("exploration_rate", "exploration"), ("return_rate", "return")):
+        lines.append(stat_row(f"{word} %, greedy", "greedy", metric))
+        lines.append(stat_row(f"{word} %, Eq. 28 (β = 0.1)", "softmax:0.1", metric))
+        lines.append(paper_row(f"{word} %, paper", metric))
+    if len(loops) == len(seeds):
+        t = pd.concat(loops)
+        cells = []
+        for n in uavs:
+            r = t[t["uavs"] == n]
+            cells.append(f"{100 * r['loop'].sum() / r['launched'].sum():.1f}" if len(r) == len(seeds) else "–")
+        lines.append("| greedy loops, % of UAVs | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def update_headline(results: str | Path = "results", readme: str | Path | None = None,
+                    check: bool = False) -> tuple[Path, bool]:
+    """Rewrite (or check) README.md's `headline` region from results/cpu_anneal/."""
+    return update_region(readme if readme is not None else default_readme(results), "headline",
+                         headline_region(results), check)

@@ -28,6 +28,8 @@ FOLDERS = {
                    "`<world>/<row>.csv`, what `python -m benchmark evaluate --out` writes (`make leaderboard`).",
     "checkpoints": "The published agents the tables evaluate (listed below), each with its run record.",
     "runs": "Training state kept to continue a run (`python -m benchmark train --resume`).",
+    "cpu_anneal": "The headline: RTN-Explorer with the `cpu_anneal` recipe, three training seeds through the sweep "
+                  "(`make headline`): the sweep's tables, per-episode CSV and the greedy failure analysis per seed.",
     "recipe": "The recipe experiments on the greedy policy's loops (`recipe.md`, `README.md`).",
     "recipe_probe": "Older probes of the behaviour temperature and gamma (`README.md`).",
     "kernel_paths": "The learned entries evaluated on the other kernel path (bf16 native), for comparison.",

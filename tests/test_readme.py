@@ -44,3 +44,33 @@ def test_table2_region_from_a_hand_built_summary(tmp_path):
     readme.write_text("no markers\n")
     with pytest.raises(ReadmeError, match="needs one <!-- table2:begin --> line"):
         update_region(readme, "table2", text)
+
+
+def test_headline_region_from_a_hand_built_sweep(tmp_path):
+    from paper_figures.readme import HEADLINE, headline_region
+
+    rows, table2 = [], []
+    for n in (2, 3):
+        for seed, (e, r) in enumerate(((0.97, 0.90), (0.98, 0.95), (0.99, 1.00))):
+            for sel in ("greedy", "softmax:0.1"):
+                rows.append({"variant": "global_local+centering", "action_selection": sel, "uavs": n,
+                             "train_seed": seed, "exploration_rate": e, "return_rate": r if sel == "greedy" else 1.0})
+        for metric, paper in (("exploration_rate", 92.5), ("return_rate", 93.1)):
+            table2.append(_row("global_local+centering", "rtn", metric, n, 0.0, paper=paper))
+    (tmp_path / HEADLINE).mkdir()
+    pd.DataFrame(rows).to_csv(tmp_path / HEADLINE / "per_seed.csv", index=False)
+    (tmp_path / "table2").mkdir()
+    pd.DataFrame(table2).to_csv(tmp_path / "table2" / "summary.csv", index=False)
+    lines = headline_region(tmp_path).splitlines()
+    # three seeds 97, 98, 99: mean 98.0, sd 1.0, t(0.975, 2) = 4.303 -> half-width 2.5
+    assert lines[2] == "| exploration %, greedy | 98.0 ± 2.5 | 98.0 ± 2.5 |"
+    assert lines[4] == "| exploration %, paper | 92.5 | 92.5 |"
+    assert lines[5] == "| return %, greedy | 95.0 ± 12.4 | 95.0 ± 12.4 |"
+    assert lines[6] == "| return %, Eq. 28 (β = 0.1) | 100.0 ± 0.0 | 100.0 ± 0.0 |"
+    assert not any("loops" in line for line in lines)  # no failure tables: no loop row
+    for seed, loops in enumerate((0, 1, 2)):
+        folder = tmp_path / HEADLINE / "failures" / f"s{seed}"
+        folder.mkdir(parents=True)
+        pd.DataFrame([{"action_selection": "greedy", "uavs": n, "launched": 100 * n, "loop": loops * n}
+                      for n in (2, 3)]).to_csv(folder / "table.csv", index=False)
+    assert headline_region(tmp_path).splitlines()[-1] == "| greedy loops, % of UAVs | 1.0 | 1.0 |"
