@@ -287,9 +287,10 @@ def resolve(args: argparse.Namespace) -> dict:
                 "episodes": episodes, "uavs": uavs, "eval_seed": eval_seed, "action_selections": selections}
     if stored:
         for key in SETTING_KEYS:
-            if (key in old or key in LEGACY_SETTINGS) and old.get(key, LEGACY_SETTINGS.get(key)) != settings[key]:
+            recorded = old.get(key, LEGACY_SETTINGS.get(key))
+            if (key in old or key in LEGACY_SETTINGS) and recorded != settings[key]:
                 flag = "--set" if key == "set" else "--" + key.replace("_", "-")
-                raise SweepError(f"{flag}={settings[key]!r} differs from the sweep in {out} ({old[key]!r}); every "
+                raise SweepError(f"{flag}={settings[key]!r} differs from the sweep in {out} ({recorded!r}); every "
                                  "cell of a sweep shares its settings: use another --out")
 
     # --- the grid ------------------------------------------------------------------------------

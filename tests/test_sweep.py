@@ -348,6 +348,23 @@ def test_rerun_with_other_settings_is_an_error_and_a_grid_may_grow(local, capsys
     assert len(plan["all_cells"]) == 6
 
 
+def test_a_sweep_recorded_before_action_selections_keeps_greedy(local, tmp_path, capsys):
+    """A sweep.json without the newer settings stands for what such a sweep did: greedy evaluation only,
+    no continuation; a rerun that asks for more is refused with the recorded value."""
+    out, _ = local
+    old = tmp_path / "old"
+    old.mkdir()
+    meta = json.loads((out / "sweep.json").read_text())
+    for key in ("action_selections", "continue_from"):
+        meta["settings"].pop(key)
+    (old / "sweep.json").write_text(json.dumps(meta))
+    plan = _resolve(["--out", str(old)])
+    assert plan["settings"]["action_selections"] == ["greedy"] and plan["settings"]["continue_from"] is None
+    with pytest.raises(SystemExit):
+        sweep.main_sweep(["--out", str(old), "--action-selections", "greedy", "softmax:0.1", "--dry-run"])
+    assert "--action-selections=['greedy', 'softmax:0.1'] differs from the sweep" in capsys.readouterr().err
+
+
 # ----------------------------------------------------------------------------------------------
 # A sweep killed with SIGKILL resumes: finished cells are kept, the running one resumes exactly
 # ----------------------------------------------------------------------------------------------
