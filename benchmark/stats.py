@@ -56,3 +56,19 @@ def wilson_ci(successes: int, trials: int, confidence: float = 0.95) -> tuple[fl
         return float("nan"), float("nan"), float("nan")
     ci = stats.binomtest(k, n).proportion_ci(confidence_level=confidence, method="wilson")
     return k / n, float(ci.low), float(ci.high)
+
+
+def t_interval(values, confidence: float = 0.95) -> tuple[float, float, float, int]:
+    """(mean, sd, half-width, n) of the Student-t interval of the mean of `values` (NaNs dropped);
+    NaN sd and half-width when n < 2, NaN mean when n = 0."""
+    confidence = _check_confidence(confidence)
+    x = np.asarray(values, dtype=np.float64)
+    x = x[~np.isnan(x)]
+    n = int(x.size)
+    if n == 0:
+        return float("nan"), float("nan"), float("nan"), 0
+    mean = float(x.mean())
+    if n == 1:
+        return mean, float("nan"), float("nan"), 1
+    sd = float(x.std(ddof=1))
+    return mean, sd, float(stats.t.ppf(0.5 + confidence / 2, n - 1) * sd / np.sqrt(n)), n

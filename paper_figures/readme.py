@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pandas as pd
 
+from benchmark.stats import t_interval
+
 from .tables import read_summary
 
 __all__ = ["ReadmeError", "update_region", "table2_region", "update_table2", "headline_region", "update_headline",
@@ -126,16 +128,6 @@ HEADLINE = "cpu_anneal"
 `python -m benchmark sweep`, and failures/s<seed>/table.csv of `python -m benchmark diagnose failures`."""
 
 
-def _t_half(values) -> float:
-    """Half-width of the 95 % Student-t interval of the mean (NaN for fewer than 2 values)."""
-    from scipy import stats
-
-    n = len(values)
-    if n < 2:
-        return float("nan")
-    return float(stats.t.ppf(0.975, n - 1) * pd.Series(values).std(ddof=1) / n ** 0.5)
-
-
 def headline_region(results: str | Path = "results") -> str:
     """README's headline table from results/cpu_anneal/: RTN-Explorer's exploration and return at 2-6
     UAVs as the mean over its training seeds ± the 95 % t half-width, greedy and under Eq. 28, beside
@@ -153,7 +145,7 @@ def headline_region(results: str | Path = "results") -> str:
         cells = []
         for n in uavs:
             x = per_seed[(per_seed["action_selection"] == selection) & (per_seed["uavs"] == n)][metric] * 100
-            half = _t_half(x.to_numpy())
+            half = t_interval(x.to_numpy())[2]
             cells.append("–" if x.empty else f"{x.mean():.1f} ± {half:.1f}" if half == half else f"{x.mean():.1f}")
         return f"| {label} | " + " | ".join(cells) + " |"
 

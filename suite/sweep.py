@@ -851,24 +851,6 @@ def cost_lines(plan: dict, todo_ids, parallel: int | None) -> list[str]:
 # ================================================================================================
 
 
-def _t_interval(values, confidence: float = 0.95) -> tuple[float, float, float, float]:
-    """(mean, sd, half-width, n) of a Student-t interval of the mean; NaN sd/half-width when n < 2."""
-    import numpy as np
-    from scipy import stats
-
-    x = np.asarray(values, dtype=np.float64)
-    x = x[~np.isnan(x)]
-    n = x.size
-    if n == 0:
-        return math.nan, math.nan, math.nan, 0
-    mean = float(x.mean())
-    if n == 1:
-        return mean, math.nan, math.nan, 1
-    sd = float(x.std(ddof=1))
-    half = float(stats.t.ppf(0.5 + confidence / 2, n - 1) * sd / math.sqrt(n))
-    return mean, sd, half, n
-
-
 def _write_csv(df, path: Path) -> None:
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     df.to_csv(tmp, index=False)
@@ -923,6 +905,8 @@ def gather(out: Path) -> dict:
 def _summaries(episodes, sweep: dict):
     import pandas as pd
 
+    from benchmark.stats import t_interval
+
     keys = ["variant", "action_selection", "penalty", "difficulty", "uavs"]
     order = _canonical_order(sweep)
     if not episodes.empty:
@@ -951,7 +935,7 @@ def _summaries(episodes, sweep: dict):
                     "train_seeds": " ".join(str(s) for s in sorted(part["train_seed"])),
                     "episodes_per_seed": int(part["episodes"].min())})
         for metric in ("exploration_rate", "return_rate"):
-            mean, sd, half, n = _t_interval(part[metric].to_numpy())
+            mean, sd, half, n = t_interval(part[metric].to_numpy())
             row.update({metric: mean, f"{metric}_sd": sd, f"{metric}_ci_half_width": half,
                         f"{metric}_ci_lo": mean - half, f"{metric}_ci_hi": mean + half})
         rows.append(row)

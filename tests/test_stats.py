@@ -72,3 +72,12 @@ def test_bootstrap_is_seeded_and_handles_degenerate_samples():
     assert lo < mean < hi
     with pytest.raises(ValueError, match="method"):
         bootstrap_mean_ci(x, method="normal")
+
+
+def test_t_interval_by_hand():
+    from benchmark.stats import t_interval
+
+    mean, sd, half, n = t_interval([97.0, 98.0, 99.0, float("nan")])  # NaN dropped: n = 3, sd = 1
+    assert (mean, sd, n) == (98.0, 1.0, 3) and abs(half - 4.302653 / 3 ** 0.5) < 1e-6  # t(0.975, 2) = 4.302653
+    assert t_interval([5.0])[0] == 5.0 and t_interval([5.0])[2] != t_interval([5.0])[2]  # NaN half-width
+    assert t_interval([])[3] == 0
