@@ -268,15 +268,18 @@ def publish_run(run_dir: str | os.PathLike, out_dir: str | os.PathLike, dtype: s
 
 def load_policy_weights(path: str | os.PathLike) -> dict:
     """Body of a training checkpoint or a policy export, for inference: keys config, network, counters,
-    online (state_dict, fp32), kind, and sha256 (of the file)."""
+    online (state_dict, fp32: a training checkpoint's Polyak-averaged weights where the run averages
+    them, as `export_policy` and the in-training evaluation use, else its online ones), kind, and
+    sha256 (of the file)."""
     body = load_checkpoint(path, (TRAIN_FORMAT, POLICY_FORMAT))
     kind = POLICY_FORMAT if "weights_dtype" in body else TRAIN_FORMAT
+    source = "averaged" if kind == TRAIN_FORMAT and "averaged" in body else "online"
     return {
         "kind": kind,
         "config": body["config"],
         "network": body["network"],
         "counters": body["counters"],
-        "online": {k: v.float() for k, v in body["online"].items()},
+        "online": {k: v.float() for k, v in body[source].items()},
         "sha256": file_sha256(path),
     }
 

@@ -417,6 +417,10 @@ def test_smoke_run_writes_every_run_folder_file(runs):
     assert pol["weights_source"] == "averaged"
     assert all(torch.equal(pol["online"][k], v) for k, v in ck["averaged"].items())
     assert not all(torch.equal(ck["online"][k], v) for k, v in ck["averaged"].items())
+    # evaluating the training checkpoint itself gives the same weights as its export
+    from agents.checkpoint import load_policy_weights
+    loaded = load_policy_weights(ref / "checkpoints" / final)["online"]
+    assert all(torch.equal(loaded[k], v.float()) for k, v in ck["averaged"].items())
 
 
 def test_training_records_every_kth_episode(runs):
