@@ -243,16 +243,18 @@ RUN_RECORD_FILES = ("metrics.csv", "eval.csv", "command.txt", "git.json")
 """Files of a run folder copied beside its published checkpoint (those present), plus config.json as run.json."""
 
 
-def publish_run(run_dir: str | os.PathLike, out_dir: str | os.PathLike, dtype: str = "fp32") -> Path:
-    """Publish a training run: out_dir/agent.pt (export of its newest checkpoint), its run record
-    (config.json as run.json, metrics.csv, eval.csv, command.txt, git.json), checkpoints_at_stop.txt
-    (the files of its checkpoints/ folder at export time) and learning_curve.png. Returns agent.pt."""
+def publish_run(run_dir: str | os.PathLike, out_dir: str | os.PathLike, dtype: str = "fp32",
+                checkpoint: str | os.PathLike | None = None) -> Path:
+    """Publish a training run: out_dir/agent.pt (export of `checkpoint`, default its newest), its run
+    record (config.json as run.json, metrics.csv, eval.csv, command.txt, git.json),
+    checkpoints_at_stop.txt (the files of its checkpoints/ folder at export time) and
+    learning_curve.png. Returns agent.pt."""
     from agents.curves import plot_run
 
     run, out = Path(run_dir), Path(out_dir)
     if not (run / "config.json").is_file():
         raise CheckpointError(f"run_dir={str(run)!r} has no config.json (is it a training run folder?)")
-    src = latest_checkpoint(run)
+    src = latest_checkpoint(run) if checkpoint is None else Path(checkpoint)
     out.mkdir(parents=True, exist_ok=True)
     agent = export_policy(src, out / "agent.pt", dtype)
     shutil.copyfile(run / "config.json", out / "run.json")

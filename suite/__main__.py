@@ -18,7 +18,8 @@ COMMANDS = {
     "replay": ("benchmark.recording", "convert an MCAP recording to Rerun"),
     "recover": ("benchmark.recording", "salvage a truncated MCAP recording"),
     "diagnose": ("suite.diagnose_cli", "landing probe (would a trained agent land if it were home?); "
-                                       "'diagnose failures': why UAVs crash (loops, blocked, turned too late)"),
+                                       "'diagnose failures': why UAVs crash (loops, blocked, turned too late); "
+                                       "'diagnose select': a run's best checkpoint on a selection stream"),
     "sweep": ("suite.sweep", "train and evaluate a grid of configurations"),
 }
 

@@ -423,6 +423,40 @@ def test_smoke_run_writes_every_run_folder_file(runs):
     assert all(torch.equal(loaded[k], v.float()) for k, v in ck["averaged"].items())
 
 
+def test_select_scores_every_kept_checkpoint_and_publishes_the_chosen_one(runs, tmp_path, capsys):
+    """`diagnose select`: a row per kept checkpoint, the choice is `choose`'s, agent.pt exports the
+    chosen checkpoint; the test stream (seed 0) and an existing selection.csv are refused."""
+    import pandas as pd
+
+    from agents.checkpoint import POLICY_FORMAT, checkpoint_paths, load_checkpoint
+    from suite.select_cli import choose, main_select
+
+    ref, _, _ = runs
+    out, pub = tmp_path / "sel", tmp_path / "pub"
+    assert main_select([str(ref), "--from-step", "200", "--episodes", "1", "--uavs", "2",
+                        "--out", str(out), "--publish", str(pub)]) == 0
+    table = pd.read_csv(out / "selection.csv")
+    assert list(table["step"]) == [s for s, _ in checkpoint_paths(ref) if s >= 200] and len(table) >= 2
+    chosen = int(table.loc[table["chosen"], "step"].iloc[0])
+    assert chosen == choose(table) and table["chosen"].sum() == 1
+    assert load_checkpoint(pub / "agent.pt", POLICY_FORMAT)["source_checkpoint"] == f"ckpt_{chosen:09d}.pt"
+    assert (pub / "selection.csv").is_file() and "chosen: step" in capsys.readouterr().out
+    for bad in (["--seed", "0"], ["--out", str(out)]):
+        with pytest.raises(SystemExit):
+            main_select([str(ref), "--episodes", "1", "--uavs", "2", *bad])
+
+
+def test_choose_prefers_return_then_fewer_loops_then_the_later_step():
+    import pandas as pd
+
+    from suite.select_cli import choose
+
+    t = pd.DataFrame({"step": [10, 20, 30, 40], "return %": [90.0, 95.0, 95.0, 95.0],
+                      "loop % of UAVs": [0.0, 2.0, 1.0, 1.0]})
+    assert choose(t) == 40
+    assert choose(t[t["step"] < 40]) == 30
+
+
 def test_training_records_every_kth_episode(runs):
     """--record-every 2: episodes with an even stream index are in the run's MCAP, complete, and their
     metrics rebuilt from the file equal the recorded summaries."""
