@@ -9,6 +9,8 @@ them into one row per crashed UAV:
   home and land (energy >= distance + 1: one unit per move and one for landing; docs/spec.md §4);
 * ``loop_steps``, ``loop_cells``: its longest final stretch spent within at most `LOOP_CELLS`
   distinct cells (the steps before the crash), and how many cells that stretch covered;
+* ``loop_period``: the smallest p <= `LOOP_CELLS` with which its last `LOOP_STEPS` cells repeat
+  (2: back and forth between two cells), 0 if they do not repeat;
 * ``safety_last``: safety-controller replacements of its actions in its last `LOOP_STEPS` steps;
 * ``cause``: the first that applies of
 
@@ -83,6 +85,16 @@ def _final_stretch(cells: list[tuple[int, int]], max_cells: int) -> tuple[int, i
     return n, len(seen)
 
 
+def _period(cells: list[tuple[int, int]], window: int, max_period: int) -> int:
+    """Smallest p in 1..max_period with cells[-k] == cells[-k - p] over the last `window` cells, else 0."""
+    if len(cells) < window:
+        return 0
+    for p in range(1, min(max_period, window - 1) + 1):
+        if all(cells[-k] == cells[-k - p] for k in range(1, window - p + 1)):
+            return p
+    return 0
+
+
 def classify(cells, energy, distance, replaced) -> dict:
     """The failure record of one crashed UAV from its per-step lists (see the module docstring)."""
     margin = np.asarray(energy) - np.asarray(distance) - 1  # >= 0: it could still get home and land
@@ -104,6 +116,7 @@ def classify(cells, energy, distance, replaced) -> dict:
             "energy_then": int(energy[last]) if last >= 0 else -1,
             "distance_then": int(distance[last]) if last >= 0 else -1,
             "loop_steps": int(loop_steps), "loop_cells": int(loop_cells),
+            "loop_period": _period(list(cells), LOOP_STEPS, LOOP_CELLS),
             "loop_start_margin": int(margin[start]) if 0 <= start < len(margin) else -1,
             "safety_total": int(sum(replaced)), "safety_last": int(sum(recent)), "cause": cause}
 
@@ -119,7 +132,7 @@ def crash_records(traj: Trajectories) -> pd.DataFrame:
                          "distance_at_crash": int(dist[y, x]),
                          **classify(traj.cells[key], traj.energy[key], traj.distance[key], traj.replaced[key])})
     cols = ["episode", "uav", "uavs", "crash_x", "crash_y", "distance_at_crash", "steps_flown", "last_home_step",
-            "energy_then", "distance_then", "loop_steps", "loop_cells", "loop_start_margin", "safety_total",
+            "energy_then", "distance_then", "loop_steps", "loop_cells", "loop_period", "loop_start_margin", "safety_total",
             "safety_last", "cause"]
     return pd.DataFrame(rows, columns=cols)
 
@@ -142,8 +155,8 @@ def analyse(policy, *, uavs, episodes: int, seed: int, spec=None, difficulty=Non
 
 def failure_table(episodes: pd.DataFrame, crashes: pd.DataFrame) -> pd.DataFrame:
     """Per (action selection, UAV count): exploration % and return % with 95 % intervals (bootstrap,
-    Wilson), launched, crashed, each cause's count, loops as % of launched UAVs, and the medians of a
-    loop's length and of the energy margin home when it began."""
+    Wilson), launched, crashed, each cause's count, loops as % of launched UAVs, how many loops went
+    back and forth between two cells (`loop_period` 2), and the medians of a loop's length and of the energy margin home when it began."""
     from .stats import bootstrap_mean_ci, wilson_ci
 
     rows = []
@@ -159,6 +172,7 @@ def failure_table(episodes: pd.DataFrame, crashes: pd.DataFrame) -> pd.DataFrame
                      "launched": launched, "crashed": len(c),
                      **{cause: int((c["cause"] == cause).sum()) for cause in CAUSES},
                      "loop % of UAVs": 100 * len(loops) / max(launched, 1),
+                     "loops between 2 cells": int((loops["loop_period"] == 2).sum()),
                      "median loop steps": float(loops["loop_steps"].median()) if len(loops) else float("nan"),
                      "median margin at loop start": float(loops["loop_start_margin"].median()) if len(loops)
                      else float("nan")})

@@ -16,10 +16,21 @@ def test_a_uav_circling_two_cells_with_energy_to_spare_is_a_loop():
     r = classify(cells, energy, distance, [0] * 60)
     # the longest final stretch within 8 cells: the 40 circling steps and the last 6 of the approach
     assert r["cause"] == "loop" and (r["loop_steps"], r["loop_cells"]) == (46, 8)
+    assert r["loop_period"] == 2  # back and forth between (20, 0) and (21, 0)
     assert r["loop_start_margin"] == energy[14] - distance[14] - 1 == 29  # 1 to land
     # the last step it could still get home: energy e >= distance + 1, here at step 54 (energy 6, 5 cells)...
     ok = [t for t in range(60) if energy[t] >= distance[t] + 1]
     assert r["last_home_step"] == ok[-1] and (r["energy_then"], r["distance_then"]) == (energy[ok[-1]], distance[ok[-1]])
+
+
+def test_loop_period_is_the_smallest_repeat_of_the_last_steps():
+    square = [(0, 0), (1, 0), (1, 1), (0, 1)]
+    ring = [square[k % 4] for k in range(40)]
+    assert classify(ring, [100] * 40, [5] * 40, [0] * 40)["loop_period"] == 4
+    wander = [(k % 7, k // 7) for k in range(40)]  # never repeats
+    assert classify(wander, [100] * 40, [5] * 40, [0] * 40)["loop_period"] == 0
+    # too short to tell: fewer than LOOP_STEPS steps
+    assert classify([(0, 0), (1, 0)] * 5, [100] * 10, [5] * 10, [0] * 10)["loop_period"] == 0
 
 
 def test_a_loop_begun_without_the_energy_to_get_home_is_not_a_loop_failure():
@@ -60,12 +71,14 @@ def test_hovering_uavs_all_crash_in_a_one_cell_loop():
                                 penalty="shortest_path")
     assert len(crashes) == 2 * 2 + 2 * 3 and set(crashes["cause"]) == {"loop"}
     assert (crashes["loop_cells"] == 1).all() and (crashes["steps_flown"] >= 150).all()
+    assert (crashes["loop_period"] == 1).all()
     cfg = world_preset("tight")
     assert (crashes["steps_flown"] <= cfg.energy_range[1]).all()
     episodes["action_selection"] = ""
     crashes.insert(0, "action_selection", "")
     table = failure_table(episodes, crashes)
     assert table["crashed"].tolist() == [4, 6] and table["loop"].tolist() == [4, 6]
+    assert table["loops between 2 cells"].tolist() == [0, 0]
     assert table["return %"].tolist() == [0.0, 0.0] and isinstance(table, pd.DataFrame)
 
 
