@@ -21,9 +21,25 @@ $(STAMP): requirements.txt pyproject.toml
 PORTABLE_TESTS := tests/test_kernels.py tests/test_network.py tests/test_flatten.py tests/test_unpack.py \
 	tests/test_fused_update.py tests/test_agent_policy.py tests/test_action_mask.py
 
+# `make test` runs two pytest processes side by side, one per core of the 2-core machines it runs on:
+# shard A is TEST_SHARD_A (the file of the longest tests), shard B every other file (new files too)
+# and then the portable-path run; shard A's output is printed after B's. TEST_JOBS=1: one process.
+TEST_SHARD_A := tests/test_trainer.py
+TEST_JOBS ?= 2
 test: $(STAMP)
+ifeq ($(TEST_JOBS),1)
 	$(PYTHON) -m pytest -q --durations=15
 	RTN_EXPLORER_PORTABLE=1 $(PYTHON) -m pytest -q $(PORTABLE_TESTS)
+else
+	@log=$$(mktemp); echo "shard A: $(PYTHON) -m pytest -q --durations=10 $(TEST_SHARD_A) (printed at the end)"; \
+	$(PYTHON) -m pytest -q --durations=10 -p no:cacheprovider $(TEST_SHARD_A) > $$log 2>&1 & a=$$!; \
+	echo "shard B: $(PYTHON) -m pytest -q --durations=10 $(addprefix --ignore=,$(TEST_SHARD_A))"; \
+	$(PYTHON) -m pytest -q --durations=10 $(addprefix --ignore=,$(TEST_SHARD_A)) \
+		&& echo "RTN_EXPLORER_PORTABLE=1 $(PYTHON) -m pytest -q $(PORTABLE_TESTS)" \
+		&& RTN_EXPLORER_PORTABLE=1 $(PYTHON) -m pytest -q $(PORTABLE_TESTS); b=$$?; \
+	wait $$a; ra=$$?; echo "==== shard A: $(TEST_SHARD_A)"; cat $$log; rm -f $$log; \
+	echo "shard A exit $$ra, shard B and portable exit $$b"; test $$b -eq 0 && test $$ra -eq 0
+endif
 
 test-portable: $(STAMP)
 	RTN_EXPLORER_PORTABLE=1 $(PYTHON) -m pytest -q $(PORTABLE_TESTS)
