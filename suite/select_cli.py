@@ -15,6 +15,7 @@ Keep enough checkpoints to choose from: `--set checkpoint_interval=5000 --set ke
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -36,8 +37,6 @@ def score_checkpoints(run_dir: Path, *, from_step: int = 0, uavs=(2, 4, 6), epis
                       seed: int = SELECTION_SEED, action_selection: str = "greedy") -> pd.DataFrame:
     """One row per kept checkpoint at or after from_step: step, checkpoint, exploration %, return %,
     loop % of UAVs (pooled over `uavs`, `episodes` each of stream `seed`), return % per UAV count."""
-    import json
-
     spec = config_from_dict(json.loads((run_dir / "config.json").read_text())["train"]).episode
     rows = []
     for step, path in checkpoint_paths(run_dir):
