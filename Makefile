@@ -24,7 +24,7 @@ PORTABLE_TESTS := tests/test_kernels.py tests/test_network.py tests/test_flatten
 # `make test` runs two pytest processes side by side, one per core of the 2-core machines it runs on:
 # shard A is TEST_SHARD_A (the files of the longest tests), shard B every other file (new files too)
 # and then the portable-path run; shard A's output is printed after B's. TEST_JOBS=1: one process.
-TEST_SHARD_A := tests/test_trainer.py tests/test_sweep.py
+TEST_SHARD_A := tests/test_trainer.py tests/test_paper_figures.py
 TEST_JOBS ?= 2
 test: $(STAMP)
 ifeq ($(TEST_JOBS),1)
