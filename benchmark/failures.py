@@ -132,8 +132,8 @@ def crash_records(traj: Trajectories) -> pd.DataFrame:
                          "distance_at_crash": int(dist[y, x]),
                          **classify(traj.cells[key], traj.energy[key], traj.distance[key], traj.replaced[key])})
     cols = ["episode", "uav", "uavs", "crash_x", "crash_y", "distance_at_crash", "steps_flown", "last_home_step",
-            "energy_then", "distance_then", "loop_steps", "loop_cells", "loop_period", "loop_start_margin", "safety_total",
-            "safety_last", "cause"]
+            "energy_then", "distance_then", "loop_steps", "loop_cells", "loop_period", "loop_start_margin",
+            "safety_total", "safety_last", "cause"]
     return pd.DataFrame(rows, columns=cols)
 
 
@@ -156,7 +156,8 @@ def analyse(policy, *, uavs, episodes: int, seed: int, spec=None, difficulty=Non
 def failure_table(episodes: pd.DataFrame, crashes: pd.DataFrame) -> pd.DataFrame:
     """Per (action selection, UAV count): exploration % and return % with 95 % intervals (bootstrap,
     Wilson), launched, crashed, each cause's count, loops as % of launched UAVs, how many loops went
-    back and forth between two cells (`loop_period` 2), and the medians of a loop's length and of the energy margin home when it began."""
+    back and forth between two cells (`loop_period` 2), and the medians of a loop's length and of the
+    energy margin home when it began."""
     from .stats import bootstrap_mean_ci, wilson_ci
 
     rows = []
