@@ -115,6 +115,14 @@ class TrainConfig:
     the n-step return r_t + ... + gamma^(n-1) r_{t+n-1} + gamma^n Q(s_{t+n}), cut short at the UAV's
     landing or crash, so a crash penalty reaches the decisions n steps before it in one update
     [choice; `agents.replay` module docstring]."""
+    advantage_learning: float = 0.0
+    """0: the target is Eq. 26 [paper]. alpha in (0, 1): advantage learning's target (Baird 1999;
+    Bellemare et al. 2016), Eq. 26 plus alpha * (Q_target(s, a) - max_b Q_target(s, b)), which widens
+    the learned gaps between an action and the best by about 1 / (1 - alpha), so that a greedy policy
+    far from home with nothing left to explore, where the true gap between a step home and a step away
+    is about 0.1, is not flipped by errors in Q of that size into a loop [choice;
+    `agents.ddqn.advantage_learning_target`]; the max is over the actions the policy may choose at s
+    (`action_mask`)."""
     tau: float = 0.005
     """Soft target update after every gradient step: target <- (1-tau) target + tau online [paper]."""
     lr: float = 3e-5
@@ -239,6 +247,8 @@ class TrainConfig:
         for name in positive:
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name}={getattr(self, name)!r} must be >= 1")
+        if not 0.0 <= self.advantage_learning < 1.0:
+            raise ValueError(f"advantage_learning={self.advantage_learning} must be in [0, 1) (0: Eq. 26)")
         if self.n_step < 1:
             raise ValueError(f"n_step={self.n_step} must be >= 1 (1: the paper's one-step target, Eq. 26)")
         if self.total_gradient_steps < 0:

@@ -8,7 +8,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-__all__ = ["ddqn_target", "td_loss", "soft_update_"]
+__all__ = ["ddqn_target", "advantage_learning_target", "td_loss", "soft_update_"]
 
 
 def ddqn_target(reward: torch.Tensor, done: torch.Tensor, q_next_online: torch.Tensor,
@@ -22,6 +22,21 @@ def ddqn_target(reward: torch.Tensor, done: torch.Tensor, q_next_online: torch.T
     best = q_next_online.argmax(dim=1, keepdim=True)
     value = q_next_target.gather(1, best).squeeze(1)
     return reward + gamma * (~done).to(value.dtype) * value
+
+
+def advantage_learning_target(y: torch.Tensor, q_target: torch.Tensor, action: torch.Tensor,
+                              alpha: float) -> torch.Tensor:
+    """Advantage learning (Baird 1999; Bellemare et al. 2016, "Increasing the action gap"):
+    y + alpha * (Q_target(s, a) - max_b Q_target(s, b)), which leaves the greedy action's target as
+    Eq. 26 and lowers every other action's by alpha times its gap, so the learned gaps grow by about
+    1 / (1 - alpha) and an approximation error must be that much larger to flip an argmax.
+
+    y [B] the DDQN target (`ddqn_target`), q_target [B, A] the target network's Q-values of s with
+    unavailable actions at -inf (`agents.policy.mask_unavailable`), action int [B] the taken action,
+    alpha in [0, 1) (0: y unchanged).
+    """
+    taken = q_target.gather(1, action.long().unsqueeze(1)).squeeze(1)
+    return y + alpha * (taken - q_target.max(dim=1).values)
 
 
 def td_loss(q: torch.Tensor, action: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -68,6 +68,9 @@ class Batch(NamedTuple):
     discount: torch.Tensor | None = None
     """float32 [B]: gamma^(transitions walked), the bootstrap's discount with n-step returns; None with
     one-step returns (the target uses gamma)."""
+    land_ok: torch.Tensor | None = None
+    """bool [B]: "land" is available at s (advantage learning's max over the actions of s); None as
+    next_land_ok."""
 
 
 def bytes_per_transition(variant: str, map_size: int = 32, channels: int = 6,
@@ -265,6 +268,7 @@ class ReplayBuffer:
             next_index=nt,
             next_land_ok=None if self.land_ok is None else self.land_ok.index_select(0, nt).to(dev, non_blocking=True),
             discount=torch.from_numpy(disc).to(dev, non_blocking=True) if self.n_step > 1 else None,
+            land_ok=None if self.land_ok is None else self.land_ok.index_select(0, it).to(dev, non_blocking=True),
         )
 
     def sample(self, batch_size: int, dtype: torch.dtype | None = None, channels_last: bool = False) -> Batch:

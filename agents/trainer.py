@@ -38,7 +38,7 @@ import torch
 from agents.checkpoint import (REPLAY_FORMAT, TRAIN_FORMAT, CheckpointError, check_same_network, checkpoint_paths,
                                load_checkpoint, network_info, save_checkpoint, export_policy)
 from agents.config import TrainConfig
-from agents.ddqn import ddqn_target, soft_update_, td_loss
+from agents.ddqn import advantage_learning_target, ddqn_target, soft_update_, td_loss
 from agents.fast.kernels import bf16_native, kernels, resolve_precision
 from agents.fast.step import fast_step
 from agents.network import QNetwork
@@ -248,16 +248,20 @@ class Trainer:
     # ------------------------------------------------------------------------------------------
     # one gradient step
     # ------------------------------------------------------------------------------------------
-    def reference_step(self, b, gamma, tau: float):
+    def reference_step(self, b, gamma, tau: float, alpha: float = 0.0):
         """One DDQN gradient step on the modules, straight from Eq. 26-27: the target network's value
         at the online network's argmax over the available actions of s' (no gradient), the squared
         error on Q(s, a), one Adam step, one soft target update; bf16 under autocast. b: a `Batch`
-        with float views (`sample_batch`); gamma: float or [B] (n-step). Returns (loss, mean Q(s, a))."""
+        with float views (`sample_batch`); gamma: float or [B] (n-step); alpha: advantage learning
+        (`TrainConfig.advantage_learning`, 0: Eq. 26). Returns (loss, mean Q(s, a))."""
         with autocast(self.device, self.precision):
             with torch.no_grad():
                 q_next_online = mask_unavailable(self.online(b.next_views, b.next_energy).float(), b.next_land_ok)
                 q_next_target = self.target(b.next_views, b.next_energy).float()
                 y = ddqn_target(b.reward, b.done, q_next_online, q_next_target, gamma)
+                if alpha:
+                    q_now_target = mask_unavailable(self.target(b.views, b.energy).float(), b.land_ok)
+                    y = advantage_learning_target(y, q_now_target, b.action, alpha)
             q = self.online(b.views, b.energy).float()
         loss, q_taken = td_loss(q, b.action, y)
         self.optimizer.zero_grad(set_to_none=True)
@@ -276,7 +280,8 @@ class Trainer:
             for group in self.optimizer.param_groups:
                 group["lr"] = self.cfg.lr_at(self.grad_steps)
         b = self.sample_batch()
-        loss, q = self._step(b, self.cfg.gamma if b.discount is None else b.discount, self.cfg.tau)
+        loss, q = self._step(b, self.cfg.gamma if b.discount is None else b.discount, self.cfg.tau,
+                             self.cfg.advantage_learning)
         self._acc += torch.stack([loss.double(), q.double(), self._one])  # no host sync per step
         if self.averaged is not None:
             self.average_weights()

@@ -21,6 +21,7 @@ from torch import nn
 from agents.config import PRESETS, TrainConfig, make_config, with_overrides
 from agents.policy import sample_actions, softmax_policy
 from agents.run_folder import EVAL_COLUMNS, METRICS_COLUMNS, TIMING_COLUMNS
+from agents.ddqn import advantage_learning_target
 from agents.trainer import ddqn_target, soft_update_, td_loss
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -43,6 +44,19 @@ def test_ddqn_target_uses_online_argmax_target_value_and_no_bootstrap_when_done(
                              [100.0, 100.0, 100.0]])
     y = ddqn_target(reward, done, q_online, q_target, gamma=0.95)
     assert torch.allclose(y, torch.tensor([1.0 + 0.95 * 2.0, -0.2 + 0.95 * -1.0, 0.5]))
+
+
+def test_advantage_learning_lowers_only_the_non_greedy_targets_by_alpha_times_their_gap():
+    y = torch.tensor([1.0, 1.0, -2.0])
+    q = torch.tensor([[0.5, 2.0, float("-inf")],   # a = 0, the best is 2.0: gap 1.5
+                      [0.5, 2.0, 1.0],             # a = 1 is the best: unchanged
+                      [-1.0, -3.0, -4.0]])         # a = 2, the best is -1.0: gap 3.0
+    a = torch.tensor([0, 1, 2])
+    out = advantage_learning_target(y, q, a, 0.9)
+    torch.testing.assert_close(out, torch.tensor([1.0 - 0.9 * 1.5, 1.0, -2.0 - 0.9 * 3.0]))
+    torch.testing.assert_close(advantage_learning_target(y, q, a, 0.0), y)
+    with pytest.raises(ValueError, match="advantage_learning"):
+        make_config("smoke", advantage_learning=1.0)
 
 
 def test_td_loss_is_mse_on_the_taken_action():
@@ -96,6 +110,9 @@ def _reference_gradient_step(t, b):
             q_next_online = mask_unavailable(t.online(s2, b.next_energy).float(), b.next_land_ok)
             y = ddqn_target(b.reward, b.done, q_next_online, t.target(s2, b.next_energy).float(),
                             cfg.gamma if b.discount is None else b.discount)
+            if cfg.advantage_learning:
+                q_now_target = mask_unavailable(t.target(s, b.energy).float(), b.land_ok)
+                y = advantage_learning_target(y, q_now_target, b.action, cfg.advantage_learning)
         q = t.online(s, b.energy).float()
     loss, _ = td_loss(q, b.action, y)
     t.optimizer.zero_grad(set_to_none=True)
@@ -105,10 +122,11 @@ def _reference_gradient_step(t, b):
     return loss.detach()
 
 
-@pytest.mark.parametrize("precision,channels_last,fused_update,n_step", [
-    ("bf16", True, True, 1), ("bf16", False, True, 1), ("bf16", True, False, 1), ("bf16", False, False, 1),
-    ("fp32", True, False, 1), ("fp32", False, False, 3)])
-def test_gradient_step_is_the_reference_ddqn_step(precision, channels_last, fused_update, n_step):
+@pytest.mark.parametrize("precision,channels_last,fused_update,n_step,alpha", [
+    ("bf16", True, True, 1, 0.0), ("bf16", False, True, 1, 0.0), ("bf16", True, False, 1, 0.0),
+    ("bf16", False, False, 1, 0.0), ("fp32", True, False, 1, 0.0), ("fp32", False, False, 3, 0.0),
+    ("bf16", True, True, 1, 0.9), ("fp32", True, False, 3, 0.9)])
+def test_gradient_step_is_the_reference_ddqn_step(precision, channels_last, fused_update, n_step, alpha):
     """The trainer's step (weights cast once or kept as bf16 copies by the fused update, oneDNN's
     fused forwards of both networks on s', Adam + soft update + casts in one pass) ends with the
     parameters and optimizer state of the plain autocast step on the modules: bit for bit in bf16,
@@ -119,7 +137,8 @@ def test_gradient_step_is_the_reference_ddqn_step(precision, channels_last, fuse
     if fused_update and not fu.verified():
         pytest.skip(f"no fused update here: {fu.unavailable_reason()}")
     cfg = make_config("smoke", world="tight", precision=precision, channels_last=channels_last,
-                      fused_adam=True, fused_update=fused_update, buffer_size=400, batch_size=16, n_step=n_step)
+                      fused_adam=True, fused_update=fused_update, buffer_size=400, batch_size=16, n_step=n_step,
+                      advantage_learning=alpha)
     fast, ref = Trainer(cfg, None, progress=False), Trainer(cfg, None, progress=False)
     assert (fast.fast is not None and fast.fast.update is not None) == fused_update
     for t in (fast, ref):
@@ -128,7 +147,7 @@ def test_gradient_step_is_the_reference_ddqn_step(precision, channels_last, fuse
     for _ in range(4):
         b = fast.sample_batch()  # float views, read straight from the buffer (agents.fast.unpack)
         assert (b.discount is None) == (n_step == 1)
-        loss_fast, _ = fast._step(b, cfg.gamma if b.discount is None else b.discount, cfg.tau)
+        loss_fast, _ = fast._step(b, cfg.gamma if b.discount is None else b.discount, cfg.tau, alpha)
         loss_ref = _reference_gradient_step(ref, ref.buffer.gather(b.index))
         assert math.isclose(float(loss_fast), float(loss_ref), rel_tol=1e-5)
     for net in ("online", "target"):

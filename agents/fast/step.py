@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import torch
 
-from agents.ddqn import ddqn_target, soft_update_, td_loss
+from agents.ddqn import advantage_learning_target, ddqn_target, soft_update_, td_loss
 from agents.fast import fused_update
 from agents.fast.fused_q import fused_available, fused_q
 from agents.network import cast_params, q_with_params
@@ -23,9 +23,10 @@ __all__ = ["FastStep", "fast_step"]
 
 
 class FastStep:
-    """Callable (batch, gamma, tau) -> (loss, mean Q(s, a)), both detached 0-d tensors.
+    """Callable (batch, gamma, tau, alpha) -> (loss, mean Q(s, a)), both detached 0-d tensors.
 
-    batch: an `agents.replay.Batch` with float views in `dtype`; gamma: float or [B] (n-step discounts).
+    batch: an `agents.replay.Batch` with float views in `dtype`; gamma: float or [B] (n-step discounts);
+    alpha: advantage learning (`TrainConfig.advantage_learning`, 0: Eq. 26).
     """
 
     def __init__(self, online, target, optimizer, dtype: torch.dtype, fused: bool,
@@ -37,7 +38,7 @@ class FastStep:
         """The fused update's current bf16 copy of the online weights (collection acts with it), or None."""
         return None if self.update is None else self.update.weights()[0]
 
-    def __call__(self, b, gamma, tau: float):
+    def __call__(self, b, gamma, tau: float, alpha: float = 0.0):
         bf16 = self.dtype == torch.bfloat16
         if self.update is not None:  # bf16 copies the last fused update wrote; gradients land on them
             online, target = self.update.weights()
@@ -54,6 +55,9 @@ class FastStep:
                 q_next_target = q_with_params(self.online, target, b.next_views, b.next_energy)
             q_next_online = mask_unavailable(q_next_online.float(), b.next_land_ok)
             y = ddqn_target(b.reward, b.done, q_next_online, q_next_target.float(), gamma)
+            if alpha:
+                q_now_target = q_with_params(self.online, target, b.views, b.energy).float()
+                y = advantage_learning_target(y, mask_unavailable(q_now_target, b.land_ok), b.action, alpha)
         q = q_with_params(self.online, online, b.views, b.energy).float()
         loss, q_taken = td_loss(q, b.action, y)
         self.optimizer.zero_grad(set_to_none=True)
