@@ -27,6 +27,7 @@ sees the old file or the new one, never half of one.
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import re
 import shutil
@@ -247,7 +248,8 @@ def publish_run(run_dir: str | os.PathLike, out_dir: str | os.PathLike, dtype: s
                 checkpoint: str | os.PathLike | None = None) -> Path:
     """Publish a training run: out_dir/agent.pt (export of `checkpoint`, default its newest), its run
     record (config.json as run.json, metrics.csv, eval.csv, command.txt, git.json),
-    checkpoints_at_stop.txt (the files of its checkpoints/ folder at export time) and
+    checkpoints_at_stop.txt (the files of its checkpoints/ folder at export time), published.json
+    (which checkpoint, its gradient step and dtype: the run record may go on past it) and
     learning_curve.png. Returns agent.pt."""
     from agents.curves import plot_run
 
@@ -263,6 +265,9 @@ def publish_run(run_dir: str | os.PathLike, out_dir: str | os.PathLike, dtype: s
             shutil.copyfile(run / name, out / name)
     names = sorted(f.name for f in (run / "checkpoints").iterdir())
     (out / "checkpoints_at_stop.txt").write_text("".join(f"{n}\n" for n in names))
+    steps = load_checkpoint(agent, (POLICY_FORMAT,))["counters"]["grad_steps"]
+    (out / "published.json").write_text(json.dumps(
+        {"checkpoint": src.name, "grad_step": int(steps), "dtype": dtype}, indent=1) + "\n")
     if (run / "metrics.csv").is_file():
         plot_run(run, out / "learning_curve.png")
     return agent
@@ -288,7 +293,7 @@ def load_policy_weights(path: str | os.PathLike) -> dict:
 
 def main(argv=None) -> int:
     """``python -m agents.checkpoint export CKPT OUT [--dtype fp32|bf16]``;
-    ``... publish RUN_DIR OUT_DIR [--dtype fp32|bf16]``; ``... check FILE``."""
+    ``... publish RUN_DIR OUT_DIR [--dtype fp32|bf16] [--checkpoint CKPT]``; ``... check FILE``."""
     import argparse
 
     parser = argparse.ArgumentParser(prog="python -m agents.checkpoint", description=main.__doc__)
@@ -301,6 +306,7 @@ def main(argv=None) -> int:
     pub.add_argument("run_dir", help="a training run folder")
     pub.add_argument("out_dir", help="folder for agent.pt, run.json, metrics.csv, ..., learning_curve.png")
     pub.add_argument("--dtype", default="fp32", choices=("fp32", "bf16"))
+    pub.add_argument("--checkpoint", default=None, help="a ckpt_<step>.pt of the run (default: its newest)")
     ck = sub.add_parser("check", help="validate a checkpoint file")
     ck.add_argument("path")
     args = parser.parse_args(argv)
@@ -312,7 +318,7 @@ def main(argv=None) -> int:
             out = export_policy(src, args.out, args.dtype)
             print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB) from {src}")
         elif args.cmd == "publish":
-            out = publish_run(args.run_dir, args.out_dir, args.dtype)
+            out = publish_run(args.run_dir, args.out_dir, args.dtype, args.checkpoint)
             print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB) and the run record of {args.run_dir}")
         else:
             body = load_checkpoint(args.path, (TRAIN_FORMAT, POLICY_FORMAT, REPLAY_FORMAT))

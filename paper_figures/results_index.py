@@ -1,8 +1,8 @@
 """`results/README.md`, generated from the files under `results/` so that it cannot drift.
 
 For every published agent (a folder holding `agent.pt` and its run record `run.json`): the preset,
-variant, penalty and difficulty it was trained with, the gradient steps it reached and the training
-wall-clock (the last row of `metrics.csv`), the commits that trained it (`git.json` and each
+variant, penalty and difficulty it was trained with, the gradient steps of the published checkpoint
+and the training wall-clock to it (`published.json`'s step, else the last row of `metrics.csv`), the commits that trained it (`git.json` and each
 resume's), the numeric path and the CPU flags where the run recorded them. Then the bench files with
 the machine each describes. `python -m paper_figures results-index` writes it; `--check` exits 1 when
 the committed file differs from what the files say now (a test runs it).
@@ -47,11 +47,12 @@ def _read_json(path: Path) -> dict:
         return {}
 
 
-def _last_metrics_row(path: Path) -> dict:
+def _last_metrics_row(path: Path, up_to: int | None = None) -> dict:
+    """The last row of a metrics.csv, or the last one at gradient step <= up_to; {} if none."""
     if not path.is_file():
         return {}
     with path.open(newline="") as f:
-        rows = list(csv.DictReader(f))
+        rows = [r for r in csv.DictReader(f) if up_to is None or int(float(r["grad_step"])) <= up_to]
     return rows[-1] if rows else {}
 
 
@@ -74,6 +75,9 @@ def published_agents(results: Path) -> list[dict]:
             continue
         train, env = record.get("train", {}), record.get("environment", {})
         last = _last_metrics_row(run / "metrics.csv")
+        published = _read_json(run / "published.json").get("grad_step")  # the run may go on past it
+        if published is not None:
+            last = _last_metrics_row(run / "metrics.csv", int(published))
         kernels = env.get("kernels") or {}
         flags = kernels.get("cpu_flags")
         rows.append({
@@ -122,8 +126,9 @@ def render(results: str | Path = "results") -> str:
             lines.append(f"- `{name}`: {text}")
     lines += ["", "## Published agents", "",
               "Each folder holds `agent.pt` (the policy export the tables evaluate) and its run record "
-              "(`run.json`, `command.txt`, `metrics.csv`, `eval.csv`). Steps and wall-clock: the last row of "
-              "`metrics.csv`; commits: the trainer's, first run and every resume.", "",
+              "(`run.json`, `command.txt`, `metrics.csv`, `eval.csv`). Steps and wall-clock: the published "
+              "checkpoint's row of `metrics.csv` (`published.json`, else its last row); commits: the trainer's, "
+              "first run and every resume.", "",
               "| folder | preset | variant | penalty | difficulty | seed | gradient steps | wall-clock (h) "
               "| precision | CPU flags | commits |",
               "|---|---|---|---|---|---|---|---|---|---|---|"]

@@ -25,6 +25,9 @@ def test_a_published_agent_row_reads_its_run_record(tmp_path):
     assert ("| `checkpoints/table2/x` | cpu | none | constant | [2,1] | 3 | 20,000 | 2.00 | fp32 | avx2, fma "
             "| aaaaaaa bbbbbbb |") in text
     assert "| `bench-x.json` | Some CPU |" in text and "`checkpoints`:" in text and "`fig3`" not in text
+    (run / "published.json").write_text(json.dumps({"checkpoint": "ckpt_000001000.pt", "grad_step": 1000}))
+    assert "| `checkpoints/table2/x` | cpu | none | constant | [2,1] | 3 | 1,000 | 0.00 |" in results_index.render(tmp_path)
+    (run / "published.json").unlink()  # a run record that went on past its published checkpoint
     path, current = results_index.write(tmp_path)
     assert not current and path.read_text() == text
     assert results_index.write(tmp_path, check=True) == (path, True)

@@ -459,6 +459,8 @@ def test_select_scores_every_kept_checkpoint_and_publishes_the_chosen_one(runs, 
     chosen = int(table.loc[table["chosen"], "step"].iloc[0])
     assert chosen == choose(table) and table["chosen"].sum() == 1
     assert load_checkpoint(pub / "agent.pt", POLICY_FORMAT)["source_checkpoint"] == f"ckpt_{chosen:09d}.pt"
+    assert json.loads((pub / "published.json").read_text()) == {
+        "checkpoint": f"ckpt_{chosen:09d}.pt", "grad_step": chosen, "dtype": "fp32"}
     assert (pub / "selection.csv").is_file() and "chosen: step" in capsys.readouterr().out
     for bad in (["--seed", "0"], ["--out", str(out)]):
         with pytest.raises(SystemExit):
