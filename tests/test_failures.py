@@ -106,5 +106,10 @@ def test_collate_makes_one_row_per_candidate_and_selection(tmp_path):
         assert main_failures(["--policy", "random", "--uavs", "2", "3", "--episodes", "2", "--world", "tight",
                               "--out", str(tmp_path / name / "failures")]) == 0
     text = collate(tmp_path).read_text()
-    rows = [line for line in text.splitlines() if line.startswith("| a ") or line.startswith("| b ")]
-    assert len(rows) == 2 and "change a" in rows[0] and "2 UAVs | 3 UAVs" in text
+    summary, full = text.split("## Every row")
+    rows = [line for line in full.splitlines() if line.startswith("| a ") or line.startswith("| b ")]
+    assert len(rows) == 2 and "change a" in rows[0] and "2 UAVs | 3 UAVs" in full
+    short = [line for line in summary.splitlines() if line.startswith("| a ") or line.startswith("| b ")]
+    assert len(short) == 2 and "change" not in summary and "return % at 2 / 3 UAVs" in summary
+    table = __import__("pandas").read_csv(tmp_path / "a" / "failures" / "table.csv")
+    assert short[0].split(" | ")[3] == " / ".join(f"{v:.1f}" for v in table["return %"])
