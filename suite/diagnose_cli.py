@@ -40,11 +40,15 @@ def _parser() -> argparse.ArgumentParser:
 def main_diagnose(argv=None) -> int:
     """The landing probe; ``diagnose failures ...`` classifies crashes instead (`benchmark.failures`,
     `suite.failures_cli`); ``diagnose select RUN_DIR`` chooses a run's best checkpoint on a selection
-    stream (`suite.select_cli`); ``diagnose collate ROOT`` gathers their tables (`benchmark.failures.collate`)."""
+    stream (`suite.select_cli`); ``diagnose gaps`` measures a greedy agent's action gaps in its loops
+    and elsewhere (`suite.gaps_cli`); ``diagnose collate ROOT`` gathers their tables (`benchmark.failures.collate`)."""
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["failures"]:
         from .failures_cli import main_failures
         return main_failures(argv[1:])
+    if argv[:1] == ["gaps"]:
+        from .gaps_cli import main_gaps
+        return main_gaps(argv[1:])
     if argv[:1] == ["select"]:
         from .select_cli import main_select
         return main_select(argv[1:])

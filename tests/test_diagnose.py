@@ -62,3 +62,57 @@ def test_cli_bad_input(capsys, tmp_path):
     assert "error" in capsys.readouterr().err
     assert main_diagnose(["x.pt", "--uavs", "7"]) == 2
     assert "--uavs" in capsys.readouterr().err
+
+
+class OscillatesInTheLandingZone:
+    """UAV 0 flies back and forth inside the landing zone: Q(+x) = 1.0 where the cell at +x is a landing
+    cell, else 0.95, and Q(-x) the other of the two (its gap: 0.05 everywhere); UAV 1 lands at once
+    (Q(land) = 2, every other action 0: gap 2)."""
+
+    name, config = "oscillates", {"action_mask": False}
+
+    def begin(self, state, envs):
+        pass
+
+    def q_values(self, obs):
+        envs, uavs = np.nonzero(obs.active)
+        x, y = obs.position[envs, uavs, 0], obs.position[envs, uavs, 1]
+        m = obs.maps.shape[-1]
+        right_is_home = obs.maps[envs, 2, y, np.minimum(x + 1, m - 1)] > 0
+        q = torch.zeros((len(envs), 6))
+        q[:, 1] = torch.from_numpy(np.where(right_is_home, 1.0, 0.95)).float()   # +x
+        q[:, 3] = torch.from_numpy(np.where(right_is_home, 0.95, 1.0)).float()   # -x
+        q[:, LAND] = -5.0
+        one = torch.from_numpy(uavs == 1)
+        q[one] = 0.0
+        q[one, LAND] = 2.0
+        return envs, uavs, q
+
+
+def test_action_gaps_label_the_steps_of_a_final_loop():
+    from agents.diagnose import GAP_LABELS, action_gaps, gap_table
+
+    gaps = action_gaps(OscillatesInTheLandingZone(), world_preset("paper"), uavs=(2,), episodes=2, seed=0)
+    looping, landing = gaps[gaps["uav"] == 0], gaps[gaps["uav"] == 1]
+    assert len(landing) == 2 and (landing["label"] == GAP_LABELS[2]).all()
+    assert np.allclose(landing["gap"], 2.0)
+    assert len(looping) >= 2 * 400 and (looping["label"] == GAP_LABELS[0]).all()  # it loops until it runs dry
+    assert np.allclose(looping["gap"], 0.05, atol=1e-6)
+    table = gap_table(gaps).set_index("steps")
+    assert table.loc[GAP_LABELS[0], "UAV-steps"] == len(looping) and table.loc[GAP_LABELS[1], "UAV-steps"] == 0
+    assert table.loc[GAP_LABELS[0], "median gap"] == pytest.approx(0.05, abs=1e-6)
+    assert table.loc[GAP_LABELS[0], "% below 0.1"] == 100.0 and table.loc[GAP_LABELS[2], "% below 0.1"] == 0.0
+
+
+def test_gaps_command_writes_its_table_and_keeps_it(tmp_path, capsys):
+    from pathlib import Path
+
+    from suite.diagnose_cli import main_diagnose as main
+
+    agent = Path(__file__).resolve().parents[1] / "results/checkpoints/table2/global_local+centering/agent.pt"
+    args = ["gaps", "--checkpoint", str(agent), "--uavs", "2", "--episodes", "1", "--out", str(tmp_path)]
+    assert main(args) == 0
+    assert (tmp_path / "gaps.csv").is_file() and "in the final loop" in (tmp_path / "gaps.md").read_text()
+    with pytest.raises(SystemExit) as exit_:
+        main(args)
+    assert exit_.value.code == 2 and "--force" in capsys.readouterr().err
