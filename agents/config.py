@@ -123,6 +123,8 @@ class TrainConfig:
     is about 0.1, is not flipped by errors in Q of that size into a loop [choice;
     `agents.ddqn.advantage_learning_target`]; the max is over the actions the policy may choose at s
     (`action_mask`)."""
+    advantage_learning_start: int = 0
+    """Gradient step from which `advantage_learning` applies (a continued run's first step, say)."""
     tau: float = 0.005
     """Soft target update after every gradient step: target <- (1-tau) target + tau online [paper]."""
     lr: float = 3e-5
@@ -247,8 +249,9 @@ class TrainConfig:
         for name in positive:
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name}={getattr(self, name)!r} must be >= 1")
-        if not 0.0 <= self.advantage_learning < 1.0:
-            raise ValueError(f"advantage_learning={self.advantage_learning} must be in [0, 1) (0: Eq. 26)")
+        if not 0.0 <= self.advantage_learning < 1.0 or self.advantage_learning_start < 0:
+            raise ValueError(f"advantage_learning={self.advantage_learning} must be in [0, 1) (0: Eq. 26) and "
+                             f"advantage_learning_start={self.advantage_learning_start} >= 0")
         if self.n_step < 1:
             raise ValueError(f"n_step={self.n_step} must be >= 1 (1: the paper's one-step target, Eq. 26)")
         if self.total_gradient_steps < 0:

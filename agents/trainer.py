@@ -280,8 +280,8 @@ class Trainer:
             for group in self.optimizer.param_groups:
                 group["lr"] = self.cfg.lr_at(self.grad_steps)
         b = self.sample_batch()
-        loss, q = self._step(b, self.cfg.gamma if b.discount is None else b.discount, self.cfg.tau,
-                             self.cfg.advantage_learning)
+        alpha = self.cfg.advantage_learning if self.grad_steps >= self.cfg.advantage_learning_start else 0.0
+        loss, q = self._step(b, self.cfg.gamma if b.discount is None else b.discount, self.cfg.tau, alpha)
         self._acc += torch.stack([loss.double(), q.double(), self._one])  # no host sync per step
         if self.averaged is not None:
             self.average_weights()

@@ -59,6 +59,20 @@ def test_advantage_learning_lowers_only_the_non_greedy_targets_by_alpha_times_th
         make_config("smoke", advantage_learning=1.0)
 
 
+def test_advantage_learning_applies_from_its_start_step():
+    from agents.trainer import Trainer
+
+    t = Trainer(make_config("smoke", world="tight", buffer_size=400, batch_size=16, advantage_learning=0.5,
+                            advantage_learning_start=2), None, progress=False)
+    while len(t.buffer) < t.prefill_target:
+        t.collect_step(random_actions=True)
+    alphas, step = [], t._step
+    t._step = lambda b, gamma, tau, alpha: (alphas.append(alpha), step(b, gamma, tau, alpha))[1]
+    for _ in range(4):
+        t.gradient_step()
+    assert alphas == [0.0, 0.0, 0.5, 0.5]
+
+
 def test_td_loss_is_mse_on_the_taken_action():
     q = torch.tensor([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]])
     action = torch.tensor([2, 0])
