@@ -22,9 +22,10 @@
 #                                      (100 episodes of seed 0 at 2-6 UAVs, paper and tight worlds) into
 #                                      results/leaderboard/<world>/<row>.csv, then rewrite the README's table from
 #                                      results/ (stage 2: python -m paper_figures leaderboard); JOBS, THREADS as above
-#   make headline                      RTN-Explorer with the cpu_anneal recipe, HEADLINE_SEEDS=0 1 2 through the sweep
-#                                      (each continues the Table 2 agent), HEADLINE_EPISODES=200 test episodes per
-#                                      UAV count, greedy and Eq. 28 -> results/cpu_anneal/ and the README's headline
+#   make headline                      RTN-Explorer with the HEADLINE_PRESET=cpu_anneal recipe, HEADLINE_SEEDS=0 1 2
+#                                      through the sweep (each continues the Table 2 agent), HEADLINE_EPISODES=200
+#                                      test episodes per UAV count, greedy and Eq. 28 -> results/<preset>/ and the
+#                                      README's headline
 #   make thresholds                    results/thresholds.csv from the full evaluation (N_CI=10 episodes)
 #   make check-thresholds              CI: shipped checkpoints + frontier on N_CI seeded episodes (JOBS worker
 #                                      processes); fails on a shortfall
@@ -116,26 +117,29 @@ fig-energy: $(STAMP)
 		--results $(RESULTS) --progress $(PF_REUSE_FLAG)
 	$(PF) fig-energy --results $(RESULTS)
 
-# ---- the headline: RTN-Explorer with the cpu_anneal recipe, one sweep cell per training seed, each a
-# continuation of the Table 2 agent (its last 20,000 gradient steps), evaluated on HEADLINE_EPISODES test
-# episodes per UAV count under greedy and Eq. 28; the sweep's tables, each seed's agent and its greedy
-# failure analysis go to results/cpu_anneal/ and results/checkpoints/cpu_anneal/s<seed>/ ------------------
+# ---- the headline: RTN-Explorer with the HEADLINE_PRESET recipe (default cpu_anneal), one sweep cell per
+# training seed, each a continuation of the Table 2 agent (its last 20,000 gradient steps), evaluated on
+# HEADLINE_EPISODES test episodes per UAV count under greedy and Eq. 28; the sweep's tables, each seed's
+# agent and its greedy failure analysis go to results/<preset>/ and results/checkpoints/<preset>/s<seed>/ --
+HEADLINE_PRESET ?= cpu_anneal
 HEADLINE_SEEDS ?= 0 1 2
 HEADLINE_EPISODES ?= 200
-HEADLINE_SWEEP = $(RUNS)/sweep_cpu_anneal_continued
+HEADLINE_SWEEP = $(RUNS)/sweep_$(HEADLINE_PRESET)_continued
 HEADLINE_CELL = global_local+centering__shortest_path__d1-1__s
 headline: $(STAMP)
-	$(PYTHON) -m benchmark sweep --preset cpu_anneal --continue-from $(RESULTS)/checkpoints/table2/global_local+centering \
+	$(PYTHON) -m benchmark sweep --preset $(HEADLINE_PRESET) \
+		--continue-from $(RESULTS)/checkpoints/table2/global_local+centering \
 		--variants global_local+centering --penalties shortest_path --difficulties 1,1 --seeds $(HEADLINE_SEEDS) \
 		--episodes $(HEADLINE_EPISODES) --eval-seed $(SEED) --workers $(JOBS) --out $(HEADLINE_SWEEP)
-	mkdir -p $(RESULTS)/cpu_anneal
-	cd $(HEADLINE_SWEEP) && cp sweep.json summary.csv summary.md per_seed.csv episodes.csv $(abspath $(RESULTS))/cpu_anneal/
+	mkdir -p $(RESULTS)/$(HEADLINE_PRESET)
+	cd $(HEADLINE_SWEEP) && cp sweep.json summary.csv summary.md per_seed.csv episodes.csv \
+		$(abspath $(RESULTS))/$(HEADLINE_PRESET)/
 	set -e; for s in $(HEADLINE_SEEDS); do \
-		$(call PF_PUBLISH,$(HEADLINE_SWEEP)/runs/$(HEADLINE_CELL)$$s,$(RESULTS)/checkpoints/cpu_anneal/s$$s,fp32); done
+		$(call PF_PUBLISH,$(HEADLINE_SWEEP)/runs/$(HEADLINE_CELL)$$s,$(RESULTS)/checkpoints/$(HEADLINE_PRESET)/s$$s,fp32); done
 	for s in $(HEADLINE_SEEDS); do echo $$s; done | OMP_NUM_THREADS=$(THREADS) xargs -P $(JOBS) -I{} \
-		$(PYTHON) -m benchmark diagnose failures --checkpoint $(RESULTS)/checkpoints/cpu_anneal/s{}/agent.pt \
+		$(PYTHON) -m benchmark diagnose failures --checkpoint $(RESULTS)/checkpoints/$(HEADLINE_PRESET)/s{}/agent.pt \
 			--action-selections greedy --uavs 2 3 4 5 6 --episodes $(HEADLINE_EPISODES) --seed $(SEED) \
-			--threads $(THREADS) --out $(RESULTS)/cpu_anneal/failures/s{} --force
+			--threads $(THREADS) --out $(RESULTS)/$(HEADLINE_PRESET)/failures/s{} --force
 	$(PF_README)
 
 # ---- results/README.md: the published agents and bench files, generated from results/ -----------------

@@ -1047,7 +1047,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="difficulty vectors, e.g. 1,1 1,2 2,1 2,2")
     g.add_argument("--seeds", nargs="+", default=None, metavar="S", help="training seeds (>= 0), e.g. 0 1 2")
     s = p.add_argument_group("settings shared by every cell")
-    s.add_argument("--preset", default=None, help="training preset: paper, cpu, cpu_anneal, smoke (default cpu)")
+    s.add_argument("--preset", default=None, help="training preset (default cpu; an unknown name lists them)")
     s.add_argument("--world", default=None, help="world preset (default paper)")
     s.add_argument("--steps", type=int, default=None, help="total gradient steps per run (default: the preset's)")
     s.add_argument("--set", nargs="+", action="extend", default=None, metavar="KEY=VALUE",
