@@ -20,7 +20,7 @@ def main_gaps(argv=None) -> int:
     """`python -m benchmark diagnose gaps --checkpoint CK [--uavs ...] [--episodes N] [--seed S] [--out DIR]`."""
     p = argparse.ArgumentParser(prog="python -m benchmark diagnose gaps", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--checkpoint", required=True, help="an agent checkpoint (training or exported)")
+    p.add_argument("--checkpoint", required=True, help="an agent checkpoint (training or exported) or a run folder")
     p.add_argument("--uavs", type=int, nargs="+", default=[2, 4, 6])
     p.add_argument("--episodes", type=int, default=40, help="episodes per UAV count (default 40)")
     p.add_argument("--seed", type=int, default=2_000_000,
