@@ -14,10 +14,10 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
-
 import pandas as pd
 import torch
 
+from agents.policy import landing_available, mask_unavailable
 from benchmark.env.config import DEFAULT_DIFFICULTY
 from benchmark.env.core import reset, step
 from benchmark.env.maps import sample_episodes
@@ -85,8 +85,6 @@ class _GreedyGaps:
         self.policy.begin(state, envs)
 
     def act(self, state, obs) -> np.ndarray:
-        from agents.policy import landing_available, mask_unavailable
-
         actions = np.zeros(obs.active.shape, dtype=np.int64)
         envs, uavs, q = self.policy.q_values(obs)
         if not len(envs):

@@ -109,7 +109,19 @@ def test_gaps_command_writes_its_table_and_keeps_it(tmp_path, capsys):
 
     from suite.diagnose_cli import main_diagnose as main
 
+    from agents.diagnose import _GreedyGaps
+    from agents.policy import RTNPolicy
+    from benchmark.env import VectorEnv, observe
+
     agent = Path(__file__).resolve().parents[1] / "results/checkpoints/table2/global_local+centering/agent.pt"
+    policy = RTNPolicy.from_checkpoint(agent, device="cpu")
+    env = VectorEnv(num_envs=4, config=world_preset("paper"), seed=5)
+    state = env.reset()
+    for _ in range(20):  # the probe acts as the greedy policy does
+        obs = observe(state, env.config)
+        actions = policy.act(state, obs)
+        assert np.array_equal(_GreedyGaps(policy).act(state, obs), actions)
+        state, _, _ = env.step(actions)
     args = ["gaps", "--checkpoint", str(agent), "--uavs", "2", "--episodes", "1", "--out", str(tmp_path)]
     assert main(args) == 0
     assert (tmp_path / "gaps.csv").is_file() and "in the final loop" in (tmp_path / "gaps.md").read_text()
