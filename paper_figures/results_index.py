@@ -3,9 +3,10 @@
 For every published agent (a folder holding `agent.pt` and its run record `run.json`): the preset,
 variant, penalty and difficulty it was trained with, the gradient steps of the published checkpoint
 and the training wall-clock to it (`published.json`'s step, else the last row of `metrics.csv`), the
-commits that trained it (`git.json` and each resume's), the numeric path and the CPU flags where the run recorded them. Then the bench files with
-the machine each describes. `python -m paper_figures results-index` writes it; `--check` exits 1 when
-the committed file differs from what the files say now (a test runs it).
+commits that trained it (`git.json` and each resume's), the numeric path and the CPU flags where the
+run recorded them. Then the bench files with the machine each describes. `python -m paper_figures
+results-index` writes it; `--check` exits 1 when the committed file differs from what the files say
+now (a test runs it).
 """
 from __future__ import annotations
 
