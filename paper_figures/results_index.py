@@ -75,10 +75,8 @@ def published_agents(results: Path) -> list[dict]:
         if not record:
             continue
         train, env = record.get("train", {}), record.get("environment", {})
-        last = _last_metrics_row(run / "metrics.csv")
         published = _read_json(run / "published.json").get("grad_step")  # the run may go on past it
-        if published is not None:
-            last = _last_metrics_row(run / "metrics.csv", int(published))
+        last = _last_metrics_row(run / "metrics.csv", None if published is None else int(published))
         kernels = env.get("kernels") or {}
         flags = kernels.get("cpu_flags")
         rows.append({
