@@ -25,7 +25,10 @@
 #   make headline                      RTN-Explorer with the HEADLINE_PRESET=cpu_anneal recipe, HEADLINE_SEEDS=0 1 2
 #                                      through the sweep (each continues the Table 2 agent), HEADLINE_EPISODES=200
 #                                      test episodes per UAV count, greedy and Eq. 28 -> results/<preset>/ and the
-#                                      README's headline
+#                                      README's headline; for the registered preset (cpu_anneal) also the
+#                                      registry's `headline` experiment (results/headline/: the sweep's
+#                                      evaluations as stage-1 tables, the baselines beside them), which the
+#                                      CI thresholds guard
 #   make thresholds                    results/thresholds.csv from the full evaluation (N_CI=10 episodes)
 #   make check-thresholds              CI: shipped checkpoints + frontier on N_CI seeded episodes (JOBS worker
 #                                      processes); fails on a shortfall
@@ -121,7 +124,8 @@ fig-energy: $(STAMP)
 # training seed, each a continuation of the Table 2 agent (its last 20,000 gradient steps), evaluated on
 # HEADLINE_EPISODES test episodes per UAV count under greedy and Eq. 28; the sweep's tables, each seed's
 # agent and its greedy failure analysis go to results/<preset>/ and results/checkpoints/<preset>/s<seed>/ --
-HEADLINE_PRESET ?= cpu_anneal
+HEADLINE_REGISTERED := cpu_anneal
+HEADLINE_PRESET ?= $(HEADLINE_REGISTERED)
 HEADLINE_SEEDS ?= 0 1 2
 HEADLINE_EPISODES ?= 200
 HEADLINE_SWEEP = $(RUNS)/sweep_$(HEADLINE_PRESET)_continued
@@ -140,6 +144,9 @@ headline: $(STAMP)
 		$(PYTHON) -m benchmark diagnose failures --checkpoint $(RESULTS)/checkpoints/$(HEADLINE_PRESET)/s{}/agent.pt \
 			--action-selections greedy --uavs 2 3 4 5 6 --episodes $(HEADLINE_EPISODES) --seed $(SEED) \
 			--threads $(THREADS) --out $(RESULTS)/$(HEADLINE_PRESET)/failures/s{} --force
+	$(if $(filter $(HEADLINE_REGISTERED),$(HEADLINE_PRESET)),$(PF) evaluate headline --episodes $(HEADLINE_EPISODES) \
+		--seed $(SEED) --threads $(THREADS) --jobs $(JOBS) --results $(RESULTS) --progress && \
+		$(PF) report headline --results $(RESULTS))
 	$(PF_README)
 
 # ---- results/README.md: the published agents and bench files, generated from results/ -----------------

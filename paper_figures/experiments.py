@@ -21,6 +21,12 @@ baseline of table2 and fig3, or table2's RTN-Explorer and fig3's) is copied inst
 an entry whose own table already has its key is kept -- with --reuse only (`make table2 REUSE=1`: re-render
 the saved tables). By default every entry is evaluated afresh (the tables on disk may come from another
 machine's kernels), and only an evaluation identical to one this process made is copied.
+
+An experiment with a `sweep` (e.g. the headline: `make headline` trains and evaluates its agents with
+`python -m benchmark sweep`) takes its learned entries' tables from that sweep's episodes.csv
+(`sweep_table`): the rows the sweep evaluated for the entry's checkpoint (same bytes), action selection,
+seed, episodes and UAV counts, so the sweep's evaluation is tabulated, reported and guarded by the
+thresholds like every other stage-1 table instead of being evaluated a second time.
 """
 from __future__ import annotations
 
@@ -185,6 +191,8 @@ class Experiment:
     episodes: int = 100
     figure: str = ""
     paper_episodes: int | None = None
+    sweep: str = ""  # a sweep's episodes.csv (under results) holding the learned entries' evaluations
+    paper_experiment: str = ""  # the experiment of paper/reported.csv the entries' `paper` keys name (default: this)
 
     def entry(self, name: str) -> Entry:
         for e in self.entries:
@@ -309,7 +317,8 @@ def load_registry(path=None, results=DEFAULT_RESULTS) -> dict[str, Experiment]:
                                seed=int(spec.get("seed", defaults.get("seed", 0))),
                                episodes=int(spec.get("episodes", defaults.get("episodes", 100))),
                                figure=str(spec.get("figure", name)),
-                               paper_episodes=spec.get("paper_episodes"))
+                               paper_episodes=spec.get("paper_episodes"), sweep=str(spec.get("sweep", "")),
+                               paper_experiment=str(spec.get("paper_experiment", "")))
     return out
 
 
@@ -459,6 +468,50 @@ def _find_reusable(results, key: dict, skip: Path) -> Path | None:
     return None
 
 
+_SWEEP_TABLES: dict[tuple[str, int, int], object] = {}
+
+
+def sweep_table(experiment: Experiment, entry: Entry, results, key: dict):
+    """The per-episode table (benchmark.evaluate.COLUMNS) of a learned entry taken from its experiment's
+    sweep (`Experiment.sweep`, a sweep's episodes.csv): the rows of the entry's checkpoint (its sha256),
+    action selection, variant, penalty, difficulty, world and seed (`key`), episodes 0..episodes-1 at each
+    UAV count of `key`. None when the experiment has no sweep, the file is missing, or the sweep lacks
+    any of those episodes (then the entry is evaluated as any other). The table's attrs["policy_info"]
+    holds the facts the sweep recorded (preset, gradient steps)."""
+    if not (experiment.sweep and entry.needs_checkpoint and key["checkpoint_sha256"]):
+        return None
+    path = resolve(experiment.sweep, results)
+    if not path.is_file():
+        return None
+    import pandas as pd
+
+    from benchmark.evaluate import COLUMNS
+    stat = path.stat()
+    cache = (str(path.resolve()), stat.st_mtime_ns, stat.st_size)
+    if cache not in _SWEEP_TABLES:
+        _SWEEP_TABLES.clear()
+        _SWEEP_TABLES[cache] = pd.read_csv(path, dtype={"variant": str, "difficulty": str, "checkpoint_sha256": str},
+                                           keep_default_na=False)
+    df = _SWEEP_TABLES[cache]
+    difficulty = ",".join(str(v) for v in key["difficulty"])
+    rows = df[(df["checkpoint_sha256"] == key["checkpoint_sha256"]) & (df["action_selection"] == key["action_selection"])
+              & (df["policy"] == key["policy"]) & (df["variant"] == key["variant"]) & (df["penalty"] == key["penalty"])
+              & (df["difficulty"] == difficulty) & (df["world"] == key["world"]) & (df["eval_seed"] == key["seed"])
+              & (df["episode"] < key["episodes"]) & (df["uavs"].isin(key["uavs"]))]
+    counts = rows.groupby("uavs")["episode"].nunique()
+    if len(rows) != key["episodes"] * len(key["uavs"]) or any(counts.get(n, 0) != key["episodes"] for n in key["uavs"]):
+        return None
+    rows = rows.sort_values(["uavs", "episode"], kind="stable")
+    table = rows.rename(columns={"eval_seed": "seed"})[list(COLUMNS)].reset_index(drop=True)
+    table.attrs["policy_info"] = {"name": key["policy"], "variant": key["variant"], "penalty": key["penalty"],
+                                  "difficulty": list(key["difficulty"]), "world": key["world"],
+                                  "preset": str(rows["preset"].iloc[0]),
+                                  "gradient_steps": int(rows["gradient_steps"].iloc[0]),
+                                  "checkpoint_sha256": key["checkpoint_sha256"],
+                                  "action_selection": key["action_selection"], "evaluated_by": "sweep"}
+    return table
+
+
 def _check_trained_for(entry: Entry, info: dict) -> str | None:
     """A reason why a loaded checkpoint is not the entry's agent (variant, penalty, difficulty), or None."""
     if entry.policy == "half_energy_return":
@@ -576,6 +629,8 @@ def _to_evaluate(experiment: Experiment, chosen, results, *, reuse: bool, seed: 
         made = _MADE.get(_made_key(results, key))
         if (made and made.is_file()) or dumps(key) in keys:
             continue
+        if sweep_table(experiment, entry, results, key) is not None:
+            continue
         keys.add(dumps(key))
         todo.append(entry)
     return todo
@@ -681,9 +736,15 @@ def run_stage1(experiment: Experiment, results=DEFAULT_RESULTS, *, episodes: int
         if not record:
             made = _MADE.get(_made_key(results, key))
             source = _find_reusable(results, key, meta_file) if reuse else made if made and made.is_file() else None
+        swept = sweep_table(experiment, entry, results, key) if source is None and not record else None
         if source is not None:
             atomic_copy(source, csv_path)
             how = f"copied (identical evaluation {source})"
+            report["reused"].append(entry.name)
+        elif swept is not None:
+            df = swept
+            atomic_write_text(csv_path, df.to_csv(index=False))
+            how = f"taken from the sweep's evaluation {experiment.sweep}"
             report["reused"].append(entry.name)
         else:
             log(f"[{experiment.name}] evaluate {entry.name} ({entry.policy}, penalty {entry.penalty}, difficulty "
@@ -715,7 +776,8 @@ def run_stage1(experiment: Experiment, results=DEFAULT_RESULTS, *, episodes: int
         atomic_write_text(meta_file, dumps({"experiment": experiment.name, "entry": entry.name, "key": key,
                                             "checkpoint": entry.checkpoint or "", "policy_info": facts,
                                             "reused_from": source.relative_to(results).as_posix()
-                                            if source is not None else ""}))
+                                            if source is not None else experiment.sweep if swept is not None
+                                            else ""}))
         missing.pop(entry.name, None)
         log(f"[{experiment.name}] {entry.name}: {how} -> {csv_path} ({wall:.1f} s)")
     write_missing(results, experiment.name, missing, experiment.entry_names())

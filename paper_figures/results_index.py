@@ -31,6 +31,8 @@ FOLDERS = {
     "runs": "Training state kept to continue a run (`python -m benchmark train --resume`).",
     "cpu_anneal": "The headline: RTN-Explorer with the `cpu_anneal` recipe, three training seeds through the sweep "
                   "(`make headline`): the sweep's tables, per-episode CSV and the greedy failure analysis per seed.",
+    "headline": "The headline agents as an experiment of the registry (`make headline`): the sweep's evaluations as "
+                "per-episode CSVs beside the baselines, `summary.csv`, `headline.md`; the CI thresholds guard them.",
     "recipe": "The recipe experiments on the greedy policy's loops (`recipe.md`, `README.md`).",
     "recipe_probe": "Older probes of the behaviour temperature and gamma (`README.md`).",
     "kernel_paths": "The learned entries evaluated on the other kernel path (bf16 native), for comparison.",

@@ -114,7 +114,7 @@ def build_summary(experiment: Experiment, results=DEFAULT_RESULTS, reported: pd.
     for entry in experiment.entries:
         status, detail, frame = entry_state(entry, results, missing)
         cells = _cells(frame) if frame is not None else {}
-        paper = paper_cells(reported, experiment.name, entry.paper)
+        paper = paper_cells(reported, experiment.paper_experiment or experiment.name, entry.paper)
         record = {}
         if entry.needs_checkpoint and frame is not None:
             facts = read_meta(meta_path(results, experiment.name, entry.name)).get("policy_info", {})

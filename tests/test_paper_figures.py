@@ -78,8 +78,16 @@ def read_summary(results: Path, experiment: str) -> pd.DataFrame:
 
 def test_registry_matches_the_paper():
     reg = load_registry()
-    assert list(reg) == ["table2", "fig3", "fig4", "fig5"]
+    assert list(reg) == ["table2", "fig3", "fig4", "fig5", "headline"]
     t2 = reg["table2"]
+    # the headline: the three training seeds of `make headline`, tabulated from the sweep's evaluation,
+    # beside the paper's Table 2 row of RTN-Explorer
+    head = reg["headline"]
+    assert (head.sweep, head.paper_experiment, head.episodes) == ("results/cpu_anneal/episodes.csv", "table2", 200)
+    assert [(e.name, e.checkpoint) for e in head.entries if e.action_selection == "greedy"] == [
+        (f"s{n}", f"results/checkpoints/cpu_anneal/s{n}/agent.pt") for n in (0, 1, 2)]
+    assert all(e.variant == "global_local+centering" and e.paper == "global_local+centering" and
+               e.train_target == "headline" for e in head.entries if e.needs_checkpoint)
     # every learned entry twice: greedy under its own name, the paper's Eq. 28 soft-max as name@softmax0.1
     for exp in reg.values():
         learned = [e for e in exp.entries if e.needs_checkpoint]
@@ -187,6 +195,74 @@ def test_stage2_outputs_are_byte_identical(tmp_path):
     pdf = (outs[0] / "figs/table2.pdf").read_bytes()
     assert b"CreationDate" not in pdf and b"ModDate" not in pdf
     assert b"Software" not in (outs[0] / "figs/table2.png").read_bytes()[:4096]
+
+
+def _sweep_registry(tmp_path: Path, results: Path) -> Path:
+    """A registry of one experiment whose learned entry comes from the sweep table results/sw/episodes.csv."""
+    reg = {"experiments": {"head": {
+        "sweep": "results/sw/episodes.csv", "paper_experiment": "table2", "episodes": 3, "uavs": [2, 3],
+        "action_selections": ["greedy"],
+        "entries": [{"name": "s0", "policy": "rtn", "variant": "global_local+centering", "penalty": "shortest_path",
+                     "difficulty": [1, 1], "paper": "global_local+centering", "checkpoint": "results/ck/s0/agent.pt"},
+                    {"name": "frontier", "policy": "frontier", "penalty": "shortest_path", "difficulty": [1, 1]},
+                    {"name": "random", "policy": "random", "penalty": "shortest_path", "difficulty": [1, 1]}]}}}
+    path = tmp_path / "registry.json"
+    path.write_text(json.dumps(reg))
+    return path
+
+
+def _sweep_episodes(results: Path, sha: str, episodes: int) -> pd.DataFrame:
+    """A sweep's episodes.csv (suite.sweep's CELL_COLUMNS, then COLUMNS with seed as eval_seed): the
+    entry's rows for two action selections and another checkpoint's, shuffled."""
+    from suite.sweep import CELL_COLUMNS
+    parts = []
+    for k, (s, sel) in enumerate([(sha, "greedy"), (sha, "softmax:0.1"), ("f" * 64, "greedy")]):
+        df = synthetic("rtn", explore=0.9, ret=0.8, n=episodes, uavs=(2, 3), variant="global_local+centering",
+                       sha=s, rng_seed=10 + k, action_selection=sel)
+        df = df.rename(columns={"seed": "eval_seed"})
+        df.insert(0, "cell", f"cell{k}")
+        for c, v in (("preset", "cpu_anneal"), ("train_seed", k), ("gradient_steps", 220000)):
+            df.insert(1, c, v)
+        parts.append(df)
+    out = pd.concat(parts, ignore_index=True).sample(frac=1.0, random_state=0)
+    cols = list(CELL_COLUMNS) + [c for c in out.columns if c not in CELL_COLUMNS]
+    path = results / "sw" / "episodes.csv"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    out[cols].to_csv(path, index=False)
+    return parts[0]
+
+
+def test_stage1_takes_a_learned_entry_from_its_sweep(tmp_path):
+    results = tmp_path / "results"
+    sha = fake_checkpoint(results, "results/ck/s0/agent.pt", preset="cpu_anneal", budget=220000)
+    own = _sweep_episodes(results, sha, episodes=3)
+    registry = _sweep_registry(tmp_path, results)
+    args = ["--results", str(results), "--registry", str(registry)]
+    assert main(["evaluate", "head", "--policies", "rtn", *args]) == 0
+    got = pd.read_csv(results / "head" / "episodes" / "s0.csv", dtype={"difficulty": str}, keep_default_na=False)
+    want = own.drop(columns=["cell", "preset", "train_seed", "gradient_steps"]).rename(columns={"eval_seed": "seed"})
+    assert got.to_csv(index=False) == want[list(COLUMNS)].to_csv(index=False)  # its own rows, in order
+    meta = json.loads((results / "head" / "episodes" / "s0.meta.json").read_text())
+    assert meta["reused_from"] == "results/sw/episodes.csv" and meta["key"]["checkpoint_sha256"] == sha
+    assert meta["policy_info"]["evaluated_by"] == "sweep" and meta["policy_info"]["gradient_steps"] == 220000
+    assert main(["report", "head", "--no-figures", *args]) == 0
+    s = read_summary(results, "head")
+    row = s[(s.entry == "s0") & (s.uavs == 2) & (s.metric == "exploration_rate")].iloc[0]
+    assert row.status == "ok" and row.paper_value == pytest.approx(92.85)  # Table 2's RTN-Explorer row
+    assert row.value == pytest.approx(100 * want[want.uavs == 2].exploration_rate.mean(), abs=1e-5)
+
+
+def test_stage1_evaluates_what_its_sweep_lacks(tmp_path):
+    """A sweep with fewer episodes than the experiment stands in for nothing: the entry is evaluated
+    (here: a fake checkpoint, so it fails and is listed, never filled with the sweep's partial rows)."""
+    results = tmp_path / "results"
+    sha = fake_checkpoint(results, "results/ck/s0/agent.pt")
+    _sweep_episodes(results, sha, episodes=2)
+    registry = _sweep_registry(tmp_path, results)
+    main(["evaluate", "head", "--policies", "rtn", "--results", str(results), "--registry", str(registry)])
+    assert not (results / "head" / "episodes" / "s0.csv").exists()
+    missing = json.loads((results / "head" / "missing.json").read_text())["missing"]
+    assert [(m["entry"], m["reason"]) for m in missing] == [("s0", "wrong checkpoint")]
 
 
 def test_stale_checkpoint_is_not_shown(tmp_path):
