@@ -36,6 +36,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--world", default=None, help=f"world preset: {', '.join(WORLD_PRESETS)} (default {DEFAULT_WORLD})")
     p.add_argument("--device", default="auto", help=f"torch device for learned policies: {', '.join(DEVICES)}")
     p.add_argument("--batch-size", type=int, default=256, help="episodes run together (> 0)")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch threads of a learned policy (default 1: beside other processes on a small machine "
+                        "more threads wait for each other; 0 = torch's default)")
     p.add_argument("--out", default=None, help="per-episode CSV path (a <stem>_summary.csv is written beside it)")
     p.add_argument("--force", action="store_true", help="overwrite an existing --out file and its summary")
     p.add_argument("--record", default=None, metavar="DIR", help="write MCAP recordings <policy>_uavs<n>.mcap here")
@@ -75,7 +78,8 @@ def main_evaluate(argv=None) -> int:
     config = spec.world_config()
     try:
         check_device(args.device)
-        check_at_least(("--episodes", args.episodes, 1), ("--batch-size", args.batch_size, 1), ("--seed", args.seed, 0))
+        check_at_least(("--episodes", args.episodes, 1), ("--batch-size", args.batch_size, 1), ("--seed", args.seed, 0),
+                       ("--threads", args.threads, 0))
         check_uavs(args.uavs, config.max_uavs)
     except ValueError as err:
         parser.error(str(err))
@@ -100,6 +104,9 @@ def main_evaluate(argv=None) -> int:
 
         def recorder(n, metadata, _name=args.policy):
             return Recorder(record_dir / f"{_name}_uavs{n}.mcap", metadata)
+    if args.threads:
+        import torch
+        torch.set_num_threads(args.threads)
     try:
         policy = make_policy(args.policy, checkpoint=args.checkpoint, device=args.device, world_config=config,
                              seed=args.seed, inner=inner, action_selection=args.action_selection)

@@ -179,6 +179,7 @@ def test_cli_unknown_policy_lists_the_valid_names(capsys):
     (["--penalty", "cubic"], "shortest_path"),
     (["--world", "moon"], "tight"),
     (["--batch-size", "0"], "--batch-size"),
+    (["--threads", "-1"], "--threads=-1 must be >= 0"),
     (["--device", "tpu"], "cuda:N"),
     (["--checkpoint", "x.pt"], "does not use checkpoint"),           # a flag the policy does not use
     (["--action-selection", "greedy"], "does not use action_selection"),
