@@ -19,7 +19,7 @@ $(STAMP): requirements.txt pyproject.toml
 # The tests of the kernel choice, the network and the policy again with the portable path forced
 # (RTN_EXPLORER_PORTABLE=1): a CPU with AVX-512/AMX also exercises what an AVX2-only CPU runs.
 PORTABLE_TESTS := tests/test_kernels.py tests/test_network.py tests/test_flatten.py tests/test_unpack.py \
-	tests/test_fused_update.py tests/test_agent_policy.py tests/test_action_mask.py
+	tests/test_fused_update.py tests/test_agent_policy.py tests/test_action_mask.py tests/test_centered.py
 
 # `make test` runs two pytest processes side by side, one per core of the 2-core machines it runs on:
 # shard A is TEST_SHARD_A (the files of the longest tests), shard B every other file (new files too)

@@ -19,6 +19,7 @@ import torch
 
 from agents.checkpoint import CheckpointError, check_same_network, load_policy_weights, network_info
 from agents.config import flat_config_dict
+from agents.fast.centered import centered_q
 from agents.fast.fused_q import fused_available, fused_q
 from agents.fast.kernels import kernels, resolve_precision
 from agents.network import QNetwork, params_of, q_with_params
@@ -28,7 +29,7 @@ from agents.processing import (DEFAULT_GLOBAL_CELL, DEFAULT_LOCAL_SIZE, ENERGY_S
                                quantize_maps, views_to_float)
 
 __all__ = ["RTNPolicy", "resolve_device", "autocast", "pack_active", "landing_available", "mask_unavailable", "LAND",
-           "batched_q", "softmax_policy", "acting_copy", "sync_acting_copy",
+           "batched_q", "padded_rows", "softmax_policy", "acting_copy", "sync_acting_copy",
            "sample_actions", "select_actions", "episode_uniforms", "world_energy_scale"]
 
 
@@ -116,6 +117,12 @@ def mask_unavailable(q: torch.Tensor, land_ok: torch.Tensor | None) -> torch.Ten
     return q
 
 
+def padded_rows(k: int, pad: int, max_rows: int | None = None) -> int:
+    """The batch `batched_q` runs k rows at: k rounded up to a multiple of `pad`, capped at max_rows (>= k)."""
+    kp = -(-k // pad) * pad
+    return kp if max_rows is None else max(k, min(kp, int(max_rows)))
+
+
 def batched_q(net: torch.nn.Module, packed: Sequence[PackedView], energy: np.ndarray, variant: str, *,
               g: int = DEFAULT_GLOBAL_CELL, energy_scale: int = ENERGY_SCALE, device: torch.device | None = None,
               precision: str = "fp32", channels_last: bool = False, pad: int = 32,
@@ -129,9 +136,7 @@ def batched_q(net: torch.nn.Module, packed: Sequence[PackedView], energy: np.nda
     k = len(energy)
     if k == 0:
         return torch.zeros((0, net.n_actions))
-    kp = -(-k // pad) * pad
-    if max_rows is not None:
-        kp = max(k, min(kp, int(max_rows)))
+    kp = padded_rows(k, pad, max_rows)
     with torch.inference_mode():
         pairs = []
         for v in packed:
@@ -233,6 +238,14 @@ class RTNPolicy:
         self.action_selection = ActionSelection.parse(action_selection)
         self.seed = int(seed)
         self.meta = dict(meta or {})
+        # the centering-only network's convolutions once per environment (agents.fast.centered) where the
+        # fused fp32 kernels run: None until the first batch has checked it against the per-UAV path
+        self._centered: bool | None = None
+        self._centered_why = ""
+        if self.variant != "centering":
+            self._centered, self._centered_why = False, ""
+        elif self.device.type != "cpu" or self.precision != "fp32" or not kernels().fused_fp32:
+            self._centered, self._centered_why = False, "off: needs the fused fp32 kernels on the CPU"
 
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike, device: str | torch.device = "auto", *,
@@ -272,10 +285,32 @@ class RTNPolicy:
         if obs.maps.shape[-1] != self.net.map_size:
             raise ValueError(f"observation maps are {obs.maps.shape[-1]} cells wide; the network was built "
                              f"for {self.net.map_size}")
+        if self._centered is not False and obs.active.any():
+            return self._centered_q_values(obs)
         envs, uavs, packed, energy = pack_active(obs, self.variant, self.g, self.l, self.energy_scale)
         q = batched_q(self._acting, packed, energy, self.variant, g=self.g, energy_scale=self.energy_scale,
                       device=self.device, precision=self.precision, channels_last=self.channels_last,
                       pad=self.pad, max_rows=obs.active.size)
+        return envs, uavs, q
+
+    def _centered_q_values(self, obs):
+        """`q_values` by `agents.fast.centered.centered_q`. On the first batch both paths run: the shared
+        convolutions are used from then on only if their Q-values equal the per-UAV path's bit for bit."""
+        envs, uavs = np.nonzero(obs.active)
+        with torch.inference_mode():
+            q = centered_q(self.net, params_of(self._acting), quantize_maps(torch.from_numpy(obs.maps), self.energy_scale),
+                           torch.from_numpy(envs), torch.from_numpy(np.ascontiguousarray(obs.position[envs, uavs])),
+                           torch.from_numpy(np.ascontiguousarray(obs.energy[envs, uavs], dtype=np.float32)),
+                           energy_scale=self.energy_scale, rows=padded_rows(len(envs), self.pad, obs.active.size),
+                           channels_last=self.channels_last)
+        if self._centered is None:
+            self._centered = False  # the reference path below, not this one
+            e, u, ref = self.q_values(obs)
+            same = torch.equal(q, ref)
+            self._centered = same
+            self._centered_why = "on" if same else (
+                f"off: differs from the per-UAV path on the first batch (max |dQ| {float((q - ref).abs().max()):.3g})")
+            return e, u, ref
         return envs, uavs, q
 
     def act(self, state, obs) -> np.ndarray:
@@ -310,5 +345,7 @@ class RTNPolicy:
             "precision": self.precision,
             "kernels": kernels().to_dict() if self.device.type == "cpu" else {"device": str(self.device)},
         }
+        if self.variant == "centering":
+            out["centered_conv"] = self._centered_why if self._centered is not None else "not checked yet"
         out.update({k: v for k, v in self.meta.items() if k not in out})
         return out
