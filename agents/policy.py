@@ -204,14 +204,16 @@ class RTNPolicy:
         precision the network was trained with where that is native here, else fp32 (bf16 weights
         widen to fp32 exactly; `agents.fast.kernels`). action_selection: `benchmark.policy.ActionSelection`
         or its text ("greedy", "softmax:0.1", "epsilon:0.05"); sampled kinds draw from streams keyed by
-        (`seed`, episode id, step). meta: extra `describe()` fields.
+        (`seed`, episode id, step). meta: extra `describe()` fields. centered_conv: False keeps the
+        centering-only network on the per-UAV path (`agents.fast.centered`; for comparison).
     """
 
     name = "rtn"
 
     def __init__(self, net: QNetwork, config, *, device: str | torch.device = "auto", precision: str = "auto",
                  action_selection: ActionSelection | str = "greedy", seed: int = 0, meta: dict | None = None,
-                 channels_last: bool | None = None, pad: int | None = None, energy_scale: int | None = None):
+                 channels_last: bool | None = None, pad: int | None = None, energy_scale: int | None = None,
+                 centered_conv: bool = True):
         cfg = config.to_dict() if hasattr(config, "to_dict") else flat_config_dict(config)
         self.config = cfg
         self.variant = cfg["variant"]
@@ -244,6 +246,8 @@ class RTNPolicy:
         self._centered_why = ""
         if self.variant != "centering":
             self._centered, self._centered_why = False, ""
+        elif not centered_conv:
+            self._centered, self._centered_why = False, "off: centered_conv=False"
         elif self.device.type != "cpu" or self.precision != "fp32" or not kernels().fused_fp32:
             self._centered, self._centered_why = False, "off: needs the fused fp32 kernels on the CPU"
 

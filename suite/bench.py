@@ -118,11 +118,13 @@ def _episodes_per_min(policy, config: WorldConfig, episodes: int, uavs: int, rep
     return statistics.median(rates)
 
 
-def _agent_steps_per_s(num_envs: int, uavs: int, iters: int, repeats: int, precision: str = "auto") -> float:
+def _agent_steps_per_s(num_envs: int, uavs: int, iters: int, repeats: int, precision: str = "auto",
+                       variant: str = "global_local+centering", centered_conv: bool = True) -> float:
     """Greedy `RTNPolicy.act` over every active UAV of `num_envs` envs (random weights: the speed does
     not depend on them) of a bf16-trained agent (the `cpu` preset's): agent-steps per second.
     precision: "auto" (what such a checkpoint runs in here: bf16 where native, else fp32), "bf16"
-    (emulated where not native) or "fp32"."""
+    (emulated where not native) or "fp32". centered_conv: RTNPolicy's (the centering-only network's
+    convolutions once per environment, or per UAV)."""
     from agents.network import QNetwork
     from agents.policy import RTNPolicy
 
@@ -130,9 +132,8 @@ def _agent_steps_per_s(num_envs: int, uavs: int, iters: int, repeats: int, preci
 
     config = WorldConfig()
     state = reset(sample_episodes(0, np.arange(num_envs), config, num_uavs=uavs), config)
-    variant = "global_local+centering"
     policy = RTNPolicy(QNetwork(variant).eval(), {"variant": variant, "precision": "bf16", "channels_last": True},
-                       device="cpu", precision=precision)
+                       device="cpu", precision=precision, centered_conv=centered_conv)
     obs = observe(state, config)
     policy.begin(state, np.arange(num_envs))
     agents_per_call = int(state.active.sum())
@@ -169,6 +170,10 @@ def bench_eval(quick: bool = False, repeats: int = 5) -> dict:
         "eval_precision_chosen": resolve_precision("auto"),
         "eval_agent_steps_per_s_bf16": _agent_steps_per_s(num_envs, uavs, iters, repeats, "bf16"),
         "eval_agent_steps_per_s_fp32": _agent_steps_per_s(num_envs, uavs, iters, repeats, "fp32"),
+        # the centering-only network (12.5 M weights), fp32, its convolutions once per environment or per UAV
+        "eval_agent_steps_per_s_centering_fp32": {
+            mode: _agent_steps_per_s(num_envs, uavs, max(1, iters // 5), repeats, "fp32", "centering", mode == "shared")
+            for mode in ("shared", "per_uav")},
         "eval_config": {"baseline_episodes": episodes, "uavs": uavs, "world": "paper", "repeats": repeats,
                         "agent_batch": f"{num_envs} envs x {uavs} UAVs",
                         "agent_timed": "agents.policy.RTNPolicy.act (greedy, global_local+centering, random weights, cpu)",

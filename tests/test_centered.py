@@ -59,8 +59,8 @@ def test_centered_q_is_the_per_uav_fused_path_bit_for_bit():
 def test_policy_checks_the_shared_convolutions_on_its_first_batch(monkeypatch):
     cfg = make_config("smoke", variant="centering")
     obs = _observation()
-    ref = RTNPolicy(_net(), cfg, device="cpu", precision="fp32")
-    ref._centered, ref._centered_why = False, "off (the per-UAV path, for comparison)"
+    ref = RTNPolicy(_net(), cfg, device="cpu", precision="fp32", centered_conv=False)
+    assert ref.describe()["centered_conv"] == "off: centered_conv=False"
     want = ref.q_values(obs)[2]
     pol = RTNPolicy(_net(), cfg, device="cpu", precision="fp32")
     assert pol.describe()["centered_conv"] == "not checked yet"
@@ -79,8 +79,7 @@ def test_policy_keeps_the_per_uav_path_when_the_shared_one_differs(monkeypatch):
     real = policy_module.centered_q
     monkeypatch.setattr(policy_module, "centered_q", lambda *a, **k: real(*a, **k) + 1e-6)  # a broken kernel
     pol = RTNPolicy(_net(), cfg, device="cpu", precision="fp32")
-    ref = RTNPolicy(_net(), cfg, device="cpu", precision="fp32")
-    ref._centered = False
+    ref = RTNPolicy(_net(), cfg, device="cpu", precision="fp32", centered_conv=False)
     for _ in range(2):
         assert torch.equal(pol.q_values(obs)[2], ref.q_values(obs)[2])
     assert pol.describe()["centered_conv"].startswith("off: differs from the per-UAV path on the first batch")
