@@ -180,6 +180,12 @@ class TrainConfig:
     controller turns "land" outside the zone into a hover with the safety penalty (docs/spec.md §3);
     configs saved before this field existed read as False (`config_from_dict`). [choice: the paper
     states both Eq. 5 and the safety controller's landing rule; see README "Deviations and choices"]"""
+    own_cell_mark: bool = False
+    """Reading of observation channel 4 (active UAVs, docs/spec.md §7). False [spec]: 1 at every active
+    UAV's cell, the UAV's own included, so a network without centering sees its team's map alike for
+    every member and cannot tell which marked UAV it is. True [choice, not the spec's reading]: the
+    UAV's own cell holds 2 in that channel (`agents.processing.OWN_MARK`): the same six channels and
+    parameters, each UAV's own copy of the map. A continuation cannot change it."""
     gradient_steps_per_env_step: float = 1.0
     """Gradient steps per environment step (of one environment; see the module docstring) [ancestor]."""
     num_envs: int = 1

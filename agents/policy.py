@@ -25,8 +25,8 @@ from agents.fast.kernels import kernels, resolve_precision
 from agents.network import QNetwork, params_of, q_with_params
 from benchmark.env.state import Action
 from benchmark.policy import ActionSelection, episode_uniforms
-from agents.processing import (DEFAULT_GLOBAL_CELL, DEFAULT_LOCAL_SIZE, ENERGY_SCALE, PackedView, process_packed,
-                               quantize_maps, views_to_float)
+from agents.processing import (DEFAULT_GLOBAL_CELL, DEFAULT_LOCAL_SIZE, ENERGY_SCALE, OWN_MARK, UAV_CHANNEL, PackedView,
+                               process_packed, quantize_maps, views_to_float)
 
 __all__ = ["RTNPolicy", "resolve_device", "autocast", "pack_active", "landing_available", "mask_unavailable", "LAND",
            "batched_q", "padded_rows", "softmax_policy", "acting_copy", "sync_acting_copy",
@@ -82,16 +82,19 @@ def sync_acting_copy(dst: torch.nn.Module, src: torch.nn.Module) -> None:
 
 
 def pack_active(obs, variant: str, g: int = DEFAULT_GLOBAL_CELL, l: int = DEFAULT_LOCAL_SIZE,
-                energy_scale: int = ENERGY_SCALE, check: bool = True):
+                energy_scale: int = ENERGY_SCALE, check: bool = True, own_cell_mark: bool = False):
     """The active UAVs of an `Observation`: (envs [k], uavs [k], packed views, energy [k] float32).
 
     energy_scale: the world's divisor of energies (`world_energy_scale`); with `check`, maps that are
-    not exactly representable (e.g. another energy scale) raise ValueError instead of being rounded."""
+    not exactly representable (e.g. another energy scale) raise ValueError instead of being rounded.
+    own_cell_mark: each UAV's own cell holds OWN_MARK in channel UAV_CHANNEL (`TrainConfig.own_cell_mark`)."""
     envs, uavs = np.nonzero(obs.active)
     # quantize once per environment (int16 energy units), then give each UAV its environment's maps
     q = quantize_maps(torch.from_numpy(obs.maps), energy_scale, check=check)
     per_uav = q.index_select(0, torch.from_numpy(envs))  # [k, C, M, M] int16
     pos = torch.from_numpy(np.ascontiguousarray(obs.position[envs, uavs]))
+    if own_cell_mark:
+        per_uav[torch.arange(len(envs)), UAV_CHANNEL, pos[:, 1], pos[:, 0]] = OWN_MARK
     packed = process_packed(per_uav, pos, variant, g, l, energy_scale=energy_scale, check=check)
     energy = np.ascontiguousarray(obs.energy[envs, uavs], dtype=np.float32)
     return envs, uavs, packed, energy
@@ -232,6 +235,7 @@ class RTNPolicy:
         self.precision = resolve_precision(precision, self.device)
         self.channels_last = bool(cfg.get("channels_last", False) if channels_last is None else channels_last)
         self.pad = int(pad or cfg.get("inference_pad", 32))
+        self.own_cell_mark = bool(cfg.get("own_cell_mark", False))
         self.net = net.to(self.device).eval()
         if self.channels_last:
             self.net = self.net.to(memory_format=torch.channels_last)
@@ -248,6 +252,8 @@ class RTNPolicy:
             self._centered, self._centered_why = False, ""
         elif not centered_conv:
             self._centered, self._centered_why = False, "off: centered_conv=False"
+        elif self.own_cell_mark:
+            self._centered, self._centered_why = False, "off: own_cell_mark gives every UAV its own map"
         elif self.device.type != "cpu" or self.precision != "fp32" or not kernels().fused_fp32:
             self._centered, self._centered_why = False, "off: needs the fused fp32 kernels on the CPU"
 
@@ -291,7 +297,8 @@ class RTNPolicy:
                              f"for {self.net.map_size}")
         if self._centered is not False and obs.active.any():
             return self._centered_q_values(obs)
-        envs, uavs, packed, energy = pack_active(obs, self.variant, self.g, self.l, self.energy_scale)
+        envs, uavs, packed, energy = pack_active(obs, self.variant, self.g, self.l, self.energy_scale,
+                                                 own_cell_mark=self.own_cell_mark)
         q = batched_q(self._acting, packed, energy, self.variant, g=self.g, energy_scale=self.energy_scale,
                       device=self.device, precision=self.precision, channels_last=self.channels_last,
                       pad=self.pad, max_rows=obs.active.size)

@@ -28,6 +28,8 @@ __all__ = [
     "PAD_VALUES",
     "BINARY_CHANNELS",
     "ENERGY_CHANNEL",
+    "UAV_CHANNEL",
+    "OWN_MARK",
     "ENERGY_SCALE",
     "DEFAULT_GLOBAL_CELL",
     "DEFAULT_LOCAL_SIZE",
@@ -56,6 +58,10 @@ PAD_VALUES: tuple[float, ...] = (1.0, 1.0, 0.0, 0.0, 0.0, 0.0)
 BINARY_CHANNELS: tuple[int, ...] = (0, 1, 2, 3, 4)
 #: The one non-binary channel: energy of the active UAVs at their cells, divided by ENERGY_SCALE.
 ENERGY_CHANNEL: int = 5
+#: The channel of the active UAVs' cells.
+UAV_CHANNEL: int = 4
+#: Its value at the UAV's own cell under `TrainConfig.own_cell_mark` (1 at every other active UAV's cell).
+OWN_MARK: int = 2
 #: Configured maximum initial energy (docs/spec.md §1/7); energy channel values are k / ENERGY_SCALE.
 ENERGY_SCALE: int = 450
 #: Pooling cell g of the global view (Eq. 23-25, Table 1).

@@ -164,7 +164,7 @@ runs continued before the offset was lowered to this value (see git log) used 2*
 #: TrainConfig fields (and the episode spec's entries, by their flat names) a continued run cannot
 #: change: the problem and the network.
 CONTINUE_FIXED = ("variant", "episode", "penalty", "difficulty", "world", "global_cell", "local_size",
-                  "env_first_episode")
+                  "own_cell_mark", "env_first_episode")
 
 
 def _published_config(published_dir: str | Path) -> tuple[TrainConfig, dict]:

@@ -169,7 +169,7 @@ class Trainer:
         check = self._checked_steps == 0 or self.collect_steps % 1000 == 0
         self._checked_steps += 1
         envs, uavs, packed, energy = pack_active(obs, cfg.variant, cfg.global_cell, cfg.local_size,
-                                                 self.energy_scale, check=check)
+                                                 self.energy_scale, check=check, own_cell_mark=cfg.own_cell_mark)
         k = len(envs)
         land_ok = landing_available(obs, envs, uavs) if cfg.action_mask else None
         if random_actions:  # replay prefill [ancestor]
