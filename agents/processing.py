@@ -4,8 +4,9 @@ Observation layout (docs/spec.md §7), for a batch of B UAV-observations:
 
 * ``maps``: float tensor ``[B, C, M, M]`` indexed ``[channel, y, x]`` (C = 6, M = 32), channels
   0 out-of-map / no-fly, 1 known obstacles, 2 landing zone, 3 explored cells, 4 active UAVs,
-  5 energy of the active UAVs at their cells / 450. Channels 0-4 are binary (values 0 or 1);
-  channel 5 is not (multiples of 1/450 in [0, 1]).
+  5 energy of the active UAVs at their cells / 450. Channels 0-4 are binary (values 0 or 1; under
+  `TrainConfig.own_cell_mark` channel 4 holds OWN_MARK at the UAV's own cell, added by
+  `agents.policy.pack_active` to each UAV's copy); channel 5 is not (multiples of 1/450 in [0, 1]).
 * ``position``: integer tensor ``[B, 2]``, the UAV's own cell as ``(x, y)``.
 
 Index convention: the paper's Eq. 19 indexes ``b[i, j]`` with ``p~ = (p~_0, p~_1)`` in the same
