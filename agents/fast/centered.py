@@ -19,7 +19,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from agents.processing import ENERGY_CHANNEL, PAD_VALUES
+from agents.processing import PAD_VALUES, process_packed, views_to_float
 
 __all__ = ["centered_q"]
 
@@ -49,9 +49,10 @@ def centered_q(net, params: dict[str, torch.Tensor], q_maps: torch.Tensor, envs:
     _, c, m, _ = q_maps.shape
     k = int(envs.shape[0])
     used, row_env = torch.unique(envs, return_inverse=True)
-    # the branch_to_float values: 0/1 channels as they are, energy units / energy_scale in float32
-    maps = q_maps.index_select(0, used).to(torch.float32)
-    maps[:, ENERGY_CHANNEL] = q_maps.index_select(0, used)[:, ENERGY_CHANNEL].to(torch.float32).div_(energy_scale)
+    # each environment's raw map as the network reads it: the `none` variant's view, whose values the
+    # centred views share (process_packed ignores the positions of an uncentred variant)
+    (maps,) = views_to_float(process_packed(q_maps.index_select(0, used), torch.zeros((len(used), 2), dtype=torch.long),
+                                            "none", energy_scale=energy_scale), "none", energy_scale=energy_scale)
     pad = torch.tensor(PAD_VALUES, dtype=torch.float32).view(1, c, 1, 1)
     framed = pad.expand(len(used), c, m + 2 * s, m + 2 * s).clone()
     framed[:, :, s:s + m, s:s + m] = maps
