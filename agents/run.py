@@ -189,6 +189,24 @@ def continued_config(published_dir: str | Path, cfg: TrainConfig) -> TrainConfig
     return with_overrides(cfg, env_first_episode=src.env_first_episode + CONTINUE_EPISODE_OFFSET)
 
 
+def continuation_config(published_dir: str | Path, recipe: TrainConfig | None = None, overrides: dict | None = None,
+                        seed: int | None = None) -> TrainConfig:
+    """The config of a run that continues the published run in `published_dir` (as `continued_config`):
+    its own recipe, or another preset's `recipe` (e.g. `cpu_anneal`'s schedules on a `cpu` agent), then
+    `overrides`; the published run's problem and network (`CONTINUE_FIXED`) and its seed (or `seed`)."""
+    src, _ = _published_config(published_dir)
+    refused = sorted(set(overrides or {}) & set(CONTINUE_FIXED))
+    if refused:
+        raise ValueError(f"a continued run keeps its problem and network: {', '.join(refused)} cannot be changed "
+                         f"(fixed: {', '.join(CONTINUE_FIXED)})")
+    fixed = dict(variant=src.variant, episode=src.episode, global_cell=src.global_cell, local_size=src.local_size,
+                 own_cell_mark=src.own_cell_mark, seed=src.seed if seed is None else seed)
+    cfg = src if recipe is None else with_overrides(recipe, **fixed)
+    if seed is not None:
+        cfg = with_overrides(cfg, seed=seed)
+    return continued_config(published_dir, with_overrides(cfg, **(overrides or {})))
+
+
 def _continue_recipe(published_dir: str | Path, cfg: TrainConfig) -> dict:
     """The overrides that turn the published run's config into `cfg` (a `continued_config`), for
     `continue_from_policy`: every field but the fixed ones and the run changes."""

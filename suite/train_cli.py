@@ -6,7 +6,8 @@ run from its newest checkpoint (then only ``--steps``, ``--device``, ``--threads
 may be given; a changed thread count or device may change the numerics, so the run is then no longer
 bit-identical to an uninterrupted one). ``--continue-from PUBLISHED_DIR --out RUN_DIR`` continues a
 published run whose training checkpoint is gone, from its policy export, inexactly
-(`agents.run.continue_from_policy`).
+(`agents.run.continue_from_policy`), with its own recipe or ``--preset``'s (its problem and network
+stay); with ``--resume-if-started`` a started continuation is resumed.
 """
 from __future__ import annotations
 
@@ -112,6 +113,23 @@ def _fixed_flags_given(args, names) -> list[str]:
     return given + (["--set"] if args.overrides else [])
 
 
+def _continue(args, argv, progress) -> str:
+    """--continue-from: the published run continued with its own recipe, or with --preset's
+    (`agents.run.continuation_config`), and --set's changes; under --resume-if-started a started
+    continuation is resumed and a finished one left alone (`agents.run.train_cell`)."""
+    from agents.run import continuation_config, refuse_existing_run, train_cell
+
+    overrides = parse_overrides(args.overrides)
+    recipe = None if args.preset is None else make_config(args.preset, **overrides)
+    cfg = continuation_config(args.continue_from, recipe, overrides=overrides, seed=args.seed)
+    runs = dict(total_gradient_steps=args.steps, device=args.device, threads=args.threads)
+    cfg = with_overrides(cfg, **{k: v for k, v in runs.items() if v is not None})
+    if not args.resume_if_started:
+        refuse_existing_run(args.out)
+    action, step = train_cell(cfg, args.out, progress=progress, argv=argv, continue_from=args.continue_from)
+    return f"{args.out} ({action}; gradient step {step})" if args.resume_if_started else args.out
+
+
 def main_train(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_train_parser()
@@ -119,27 +137,26 @@ def main_train(argv=None) -> int:
     _check_train_args(parser, args)
     progress = False if args.no_progress else None
     from agents.checkpoint import CheckpointError
-    from agents.run import continue_from_policy, resume, train, train_cell
+    from agents.run import resume, train, train_cell
 
-    if args.resume_if_started and (args.out is None or args.resume is not None or args.continue_from is not None):
-        print("error: --resume-if-started needs --out (the run folder) and goes without --resume and "
-              "--continue-from", file=sys.stderr)
+    if args.resume_if_started and (args.out is None or args.resume is not None):
+        print("error: --resume-if-started needs --out (the run folder) and goes without --resume", file=sys.stderr)
         return 2
     if args.continue_from is not None:
-        given = [g for g in _fixed_flags_given(args, ("preset", "variant", "penalty", "difficulty", "world",
-                                                      "seed", "record_every", "resume")) if g != "--set"]
+        given = [g for g in _fixed_flags_given(args, ("variant", "penalty", "difficulty", "world", "record_every",
+                                                      "resume")) if g != "--set"]
+        if args.seed is not None and args.preset is None:
+            given.append("--seed")
         if given:
-            print(f"error: --continue-from continues the run with its recorded config; {', '.join(given)} cannot "
-                  "be given (only --out, --steps, --set of recipe fields, --device, --threads, --no-progress)",
-                  file=sys.stderr)
+            print(f"error: --continue-from continues the run's problem and network; {', '.join(given)} cannot "
+                  "be given (only --out, --preset with --seed (another recipe), --steps, --set of recipe fields, "
+                  "--device, --threads, --resume-if-started, --no-progress)", file=sys.stderr)
             return 2
         if args.out is None:
             print("error: --continue-from needs --out (the new run folder)", file=sys.stderr)
             return 2
         try:
-            out = continue_from_policy(args.continue_from, args.out, total_gradient_steps=args.steps,
-                                       progress=progress, device=args.device, threads=args.threads, argv=argv,
-                                       overrides=parse_overrides(args.overrides))
+            out = _continue(args, argv, progress)
         except (CheckpointError, FileExistsError, ValueError) as err:
             print(f"error: {err}", file=sys.stderr)
             return 2

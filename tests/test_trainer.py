@@ -650,6 +650,35 @@ def test_continue_from_a_published_run_continues_its_counters_and_record(runs, t
         assert res.returncode == 2 and needle in res.stderr, (args, res.stderr)
 
 
+def test_continue_from_with_another_preset_resumes_if_started(runs, tmp_path):
+    """`--preset P --continue-from PUBLISHED_DIR --resume-if-started`: the published run's problem and
+    network with P's recipe (how `cpu_anneal`'s last steps continue a `cpu` agent), the seed given;
+    run again, a finished continuation is left alone."""
+    from agents.checkpoint import publish_run
+
+    ref, _, _ = runs
+    pub = tmp_path / "pub"
+    publish_run(ref, pub, dtype="fp32")
+    total = PRESETS["smoke"].total_gradient_steps
+    new = tmp_path / "continued"
+    args = _cmd("--preset", "smoke", "--continue-from", str(pub), "--out", str(new), "--steps", str(total + 50),
+                "--seed", "3", "--set", "lr=3e-4", "--resume-if-started", "--no-progress")
+    first = subprocess.run(args, cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=300)
+    assert first.returncode == 0, first.stdout + first.stderr
+    assert f"continued from {pub}" in first.stdout
+    cfg = json.loads((new / "config.json").read_text())
+    published = json.loads((pub / "run.json").read_text())["train"]
+    assert cfg["train"]["seed"] == 3 and cfg["train"]["lr"] == 3e-4 and cfg["resumes"][-1]["changes"]["lr"] == 3e-4
+    assert all(cfg["train"][k] == published[k] for k in ("variant", "penalty", "difficulty", "world"))
+    again = subprocess.run(args, cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0 and "training skipped" in again.stdout, again.stdout + again.stderr
+    # a continuation cannot move the problem, whichever recipe it takes
+    bad = subprocess.run(_cmd("--preset", "smoke", "--continue-from", str(pub), "--out", str(tmp_path / "b"),
+                              "--set", "penalty=constant", "--no-progress"), cwd=ROOT, env=_env(),
+                         capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "penalty cannot be changed" in bad.stderr, bad.stderr
+
+
 def test_bench_train_section_quick():
     """`python -m benchmark bench --only train --quick`: every figure is there and positive."""
     import types
