@@ -5,6 +5,7 @@
 #                                      then stage 2 (summary.csv, <exp>.md, paper_figures/<exp>.png/.pdf);
 #                                      entries without a checkpoint are skipped and shown as "not trained yet"
 #   make fig3-5                        the three figures; make reproduce: all four
+#   make fig3_tight | fig4_tight       ours: Fig. 3 / Fig. 4's entries and claims in the tight world (energy 150-200)
 #       EPISODES=100 (default; EPISODES=5000 is the paper's protocol)  SEED=0  RECORD=1 (MCAP recordings)
 #       REUSE=1 (stage 2 only, from the saved per-episode tables: keep every entry whose evaluation is on disk)
 #       THREADS=1 (torch threads of the RTN per worker)  JOBS=2 (worker processes: entries x UAV counts in
@@ -17,6 +18,11 @@
 #                                      energies [b, b+50], b = 100..400, 2 and 4 UAVs, 50 episodes of seed
 #                                      3,000,000 -> results/energy/energy_sweep.csv, then paper_figures/fig_energy.png/.pdf
 #                                      from that CSV alone; ENERGY_EPISODES=N, REUSE=1, JOBS, THREADS as above
+#   make train-fig4-anneal | train-fig5-anneal | train-table2-anneal
+#                                      continue each published agent of the experiment (Table 2: none, global_local,
+#                                      no_action_mask; centering's budget is matched by wall-clock) with cpu_anneal's
+#                                      last 20,000 gradient steps into runs/cpu_anneal/<experiment>/<entry>, then
+#                                      publish it to results/checkpoints/cpu_anneal/<experiment>/<entry>/
 #   make train-fig-energy              train the sweep's agent at the tight budget (world tight, energy 150-200)
 #   make leaderboard                   README.md's leaderboard: evaluate every missing cell of results/leaderboard/rows.json
 #                                      (100 episodes of seed 0 at 2-6 UAVs, paper and tight worlds) into
@@ -80,11 +86,28 @@ $(eval $(call pf_agent,table2,no_action_mask,global_local+centering,shortest_pat
 $(foreach p,$(PF_FIG4_AGENTS),$(eval $(call pf_agent,fig4,$(p),global_local+centering,$(p),1 1,fp32)))
 $(foreach d,$(PF_FIG5_AGENTS),$(eval $(call pf_agent,fig5,$(d),global_local+centering,shortest_path,$(subst _, ,$(patsubst d%,%,$(d))),fp32)))
 
+# $(call pf_continue,EXPERIMENT,ENTRY,PRESET): the published agent of EXPERIMENT/ENTRY continued with PRESET's
+# recipe (cpu_anneal: its last 20,000 gradient steps, as the headline's seeds continue the Table 2 agent) into
+# $(RUNS)/PRESET/EXPERIMENT/ENTRY, published to results/checkpoints/PRESET/EXPERIMENT/ENTRY/ in fp32.
+define pf_continue
+$(RESULTS)/checkpoints/$(3)/$(1)/$(2)/agent.pt: | $(STAMP) $(RESULTS)/checkpoints/$(1)/$(2)/agent.pt
+	$(PYTHON) -m benchmark train --preset $(3) --continue-from $(RESULTS)/checkpoints/$(1)/$(2) --threads $(THREADS) \
+		--out $(RUNS)/$(3)/$(1)/$(2) --resume-if-started
+	$$(call PF_PUBLISH,$(RUNS)/$(3)/$(1)/$(2),$$(@D),fp32)
+endef
+ANNEAL := cpu_anneal
+$(foreach p,$(PF_FIG4_AGENTS),$(eval $(call pf_continue,fig4,$(p),$(ANNEAL))))
+$(foreach d,$(PF_FIG5_AGENTS),$(eval $(call pf_continue,fig5,$(d),$(ANNEAL))))
+$(foreach v,none global_local no_action_mask,$(eval $(call pf_continue,table2,$(v),$(ANNEAL))))
+train-fig4-anneal: $(foreach p,$(PF_FIG4_AGENTS),$(RESULTS)/checkpoints/$(ANNEAL)/fig4/$(p)/agent.pt)
+train-fig5-anneal: $(foreach d,$(PF_FIG5_AGENTS),$(RESULTS)/checkpoints/$(ANNEAL)/fig5/$(d)/agent.pt)
+train-table2-anneal: $(foreach v,none global_local no_action_mask,$(RESULTS)/checkpoints/$(ANNEAL)/table2/$(v)/agent.pt)
+
 # The energy-budget sweep's agent trained where the budget binds (results/energy/sweep.json, entry rtn_tight).
 $(eval $(call pf_agent,energy,tight,global_local+centering,shortest_path,1 1,fp32,--world tight))
 
-.PHONY: table2 fig3 fig4 fig5 fig3-5 reproduce headline results-index thresholds check-thresholds train-table2 train-fig4 train-fig5 \
-	fig-energy train-fig-energy leaderboard
+.PHONY: table2 fig3 fig4 fig5 fig3_tight fig4_tight fig3-5 reproduce headline results-index thresholds check-thresholds train-table2 train-fig4 train-fig5 \
+	fig-energy train-fig-energy leaderboard train-fig4-anneal train-fig5-anneal train-table2-anneal
 
 train-table2: $(STAMP) $(foreach v,$(PF_TABLE2_AGENTS) no_action_mask,$(RESULTS)/checkpoints/table2/$(v)/agent.pt)
 train-fig4: $(STAMP) $(PF_RTN) $(foreach p,$(PF_FIG4_AGENTS),$(RESULTS)/checkpoints/fig4/$(p)/agent.pt)
@@ -98,7 +121,7 @@ PF_REUSE_FLAG = $(if $(filter 1 yes true,$(REUSE)),--reuse)
 PF_EVALUATE = $(PF) evaluate --episodes $(EPISODES) --seed $(SEED) --threads $(THREADS) --jobs $(JOBS) \
 	--results $(RESULTS) --progress $(PF_RECORD_FLAG) $(PF_REUSE_FLAG)
 
-table2 fig3 fig4 fig5: $(STAMP)
+table2 fig3 fig4 fig5 fig3_tight fig4_tight: $(STAMP)
 	$(PF_EVALUATE) $@
 	$(PF) report $@ --results $(RESULTS)
 	$(PF_README)

@@ -193,6 +193,7 @@ class Experiment:
     paper_episodes: int | None = None
     sweep: str = ""  # a sweep's episodes.csv (under results) holding the learned entries' evaluations
     paper_experiment: str = ""  # the experiment of paper/reported.csv the entries' `paper` keys name (default: this)
+    like: str = ""  # the experiment whose entries, claims and figure style this one takes (in another world)
 
     def entry(self, name: str) -> Entry:
         for e in self.entries:
@@ -292,6 +293,7 @@ def load_registry(path=None, results=DEFAULT_RESULTS) -> dict[str, Experiment]:
     defaults = raw.get("defaults", {})
     out = {}
     for name, spec in raw.get("experiments", {}).items():
+        spec = _derived_spec(raw.get("experiments", {}), name, spec)
         selections = spec.get("action_selections", defaults.get("action_selections", DEFAULT_ACTION_SELECTIONS))
         try:
             entries = with_action_selections(tuple(_entry(name, e) for e in spec.get("entries", [])), selections)
@@ -318,8 +320,30 @@ def load_registry(path=None, results=DEFAULT_RESULTS) -> dict[str, Experiment]:
                                episodes=int(spec.get("episodes", defaults.get("episodes", 100))),
                                figure=str(spec.get("figure", name)),
                                paper_episodes=spec.get("paper_episodes"), sweep=str(spec.get("sweep", "")),
-                               paper_experiment=str(spec.get("paper_experiment", "")))
+                               paper_experiment=str(spec.get("paper_experiment", "")), like=str(spec.get("like", "")))
     return out
+
+
+#: What an experiment with "like" takes from the one it names; its own keys (e.g. "world", "title") win.
+LIKE_KEYS = ("source", "metrics", "entries", "claims", "uavs", "seed", "episodes", "action_selections")
+
+
+def _derived_spec(experiments: dict, name: str, spec: dict) -> dict:
+    """`spec`, or for {"like": BASE, ...} BASE's entries, claims and protocol with `spec`'s keys over
+    them (e.g. Fig. 3 in the tight world). The entries lose their `paper` keys (the paper reports its
+    own world only); the claims stay, to be tested where the world differs."""
+    base_name = spec.get("like")
+    if base_name is None:
+        return spec
+    base = experiments.get(base_name)
+    if base is None or "like" in base:
+        raise RegistryError(f"experiment {name!r}: like={base_name!r} must name an experiment that is not itself "
+                            f"derived; experiments: {', '.join(k for k, v in experiments.items() if 'like' not in v)}")
+    if "entries" in spec:
+        raise RegistryError(f"experiment {name!r}: an experiment with 'like' takes {base_name!r}'s entries; "
+                            "it cannot list its own")
+    entries = [{k: v for k, v in e.items() if k != "paper"} for e in base.get("entries", [])]
+    return {**{k: base[k] for k in LIKE_KEYS if k in base}, "entries": entries, **spec}
 
 
 def select_experiments(registry: dict[str, Experiment], names) -> list[Experiment]:

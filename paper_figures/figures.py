@@ -283,7 +283,8 @@ def draw(experiment: Experiment, rows, info, claims, figures_dir=None) -> list[P
     with matplotlib.rc_context():
         matplotlib.rcdefaults()
         matplotlib.rcParams.update(RC)
-        kind = experiment.figure or experiment.name
+        name = experiment.figure or experiment.name
+        kind = experiment.like or name  # the drawing: a derived experiment's is its base's
         if kind == "fig5":
             fig = _figure_fig5(plt, experiment, rows, info, claims)
         elif kind == "fig3":
@@ -293,5 +294,5 @@ def draw(experiment: Experiment, rows, info, claims, figures_dir=None) -> list[P
         else:
             fig = _figure_table2(plt, experiment, rows, info, claims)
         fig.suptitle(experiment.title, fontsize=9)
-        paths = save_png_pdf(plt, fig, out_dir, kind)
+        paths = save_png_pdf(plt, fig, out_dir, name)
     return paths

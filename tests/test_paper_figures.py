@@ -9,6 +9,7 @@ import json
 import math
 import shutil
 import subprocess
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -18,11 +19,12 @@ import pytest
 from benchmark.evaluate import COLUMNS
 from benchmark.stats import bootstrap_mean_ci, wilson_ci
 from paper_figures.__main__ import main
-from paper_figures.experiments import REPO, file_sha256, load_registry
+from paper_figures.experiments import REPO, RegistryError, file_sha256, load_registry
 from paper_figures.thresholds import Z, wilson_lower
 
 UAVS = (2, 3, 4, 5, 6)
 RTN = "results/checkpoints/table2/global_local+centering/agent.pt"
+ANNEAL_RTN = "results/checkpoints/cpu_anneal/s0/agent.pt"
 
 
 def synthetic(policy, *, explore, ret, n=20, uavs=UAVS, variant="", penalty="shortest_path", difficulty="1,1",
@@ -78,7 +80,14 @@ def read_summary(results: Path, experiment: str) -> pd.DataFrame:
 
 def test_registry_matches_the_paper():
     reg = load_registry()
-    assert list(reg) == ["table2", "fig3", "fig4", "fig5", "headline"]
+    assert list(reg) == ["table2", "fig3", "fig4", "fig5", "headline", "fig3_tight", "fig4_tight"]
+    # ours: Fig. 3 and Fig. 4 where energy binds, the same entries and claims without the paper's cells
+    for name in ("fig3", "fig4"):
+        tight = reg[f"{name}_tight"]
+        assert (tight.world, tight.like, tight.figure, tight.claims) == ("tight", name, f"{name}_tight", reg[name].claims)
+        assert [replace(e, experiment=name, paper=None) for e in tight.entries] == [
+            replace(e, paper=None) for e in reg[name].entries]
+        assert all(e.paper is None for e in tight.entries)
     t2 = reg["table2"]
     # the headline: the three training seeds of `make headline`, tabulated from the sweep's evaluation,
     # beside the paper's Table 2 row of RTN-Explorer
@@ -111,10 +120,11 @@ def test_registry_matches_the_paper():
     for exp in reg.values():
         assert {"frontier", "random"} <= {e.policy for e in exp.entries}, exp.name
         assert exp.uavs == UAVS
-    # fig3, fig4's shortest path and fig5's [1,1] reuse table2's RTN-Explorer
-    assert reg["fig3"].entry("rtn").checkpoint == RTN
+    # fig3 compares the headline's seed-0 agent (cpu_anneal) with return-on-half-energy around it;
+    # fig4's shortest path and fig5's [1,1] reuse table2's RTN-Explorer
+    assert reg["fig3"].entry("rtn").checkpoint == ANNEAL_RTN == reg["headline"].entry("s0").checkpoint
     her = reg["fig3"].entry("half_energy_return")
-    assert her.policy == "half_energy_return" and her.inner == "rtn" and her.checkpoint == RTN
+    assert her.policy == "half_energy_return" and her.inner == "rtn" and her.checkpoint == ANNEAL_RTN
     assert reg["fig4"].entry("shortest_path").checkpoint == RTN
     assert {e.penalty for e in reg["fig4"].entries if e.policy == "rtn"} == {"shortest_path", "constant", "euclidean",
                                                                              "manhattan"}
@@ -195,6 +205,26 @@ def test_stage2_outputs_are_byte_identical(tmp_path):
     pdf = (outs[0] / "figs/table2.pdf").read_bytes()
     assert b"CreationDate" not in pdf and b"ModDate" not in pdf
     assert b"Software" not in (outs[0] / "figs/table2.png").read_bytes()[:4096]
+
+
+def test_a_derived_experiment_takes_its_base_and_refuses_what_it_cannot_mean(tmp_path):
+    base = {"entries": [{"name": "a", "policy": "rtn", "variant": "none", "penalty": "shortest_path",
+                         "difficulty": [1, 1], "paper": "none", "checkpoint": "results/a.pt"},
+                        {"name": "frontier", "policy": "frontier", "penalty": "shortest_path", "difficulty": [1, 1]},
+                        {"name": "random", "policy": "random", "penalty": "shortest_path", "difficulty": [1, 1]}],
+            "episodes": 7, "uavs": [2, 3], "figure": "fig3"}
+    for derived, needle in [({"like": "b", "world": "tight"}, None),
+                            ({"like": "nope"}, "like='nope' must name an experiment"),
+                            ({"like": "b", "entries": []}, "cannot list its own")]:
+        path = tmp_path / "registry.json"
+        path.write_text(json.dumps({"experiments": {"b": base, "d": derived}}))
+        if needle:
+            with pytest.raises(RegistryError, match=needle):
+                load_registry(path)
+            continue
+        d = load_registry(path)["d"]
+        assert (d.world, d.episodes, d.uavs, d.like, d.figure) == ("tight", 7, (2, 3), "b", "d")
+        assert d.entry("a").paper is None and d.entry("a").checkpoint == "results/a.pt"
 
 
 def _sweep_registry(tmp_path: Path, results: Path) -> Path:
@@ -434,18 +464,28 @@ def test_makefile_trains_every_registry_agent(tmp_path):
     reg = load_registry()
     by_target = {}
     for exp in reg.values():
-        for e in exp.entries:
+        for e in exp.entries if not exp.like else ():  # a derived experiment's are its base's
             if e.needs_checkpoint and e.action_selection == "greedy":  # its soft-max twin shares the checkpoint
-                by_target.setdefault(f"train-{exp.name}" if exp.name != "fig3" else "train-table2", []).append(e)
-    for target in ("train-table2", "train-fig4", "train-fig5"):
+                by_target.setdefault(e.train_target, []).append(e)
+    assert set(by_target) <= {"headline", "train-table2", "train-fig4", "train-fig5", "train-table2-anneal",
+                              "train-fig4-anneal", "train-fig5-anneal"}
+    for target in ("train-table2", "train-fig4", "train-fig5", "train-table2-anneal", "train-fig4-anneal",
+                   "train-fig5-anneal"):
         dry = subprocess.run(["make", "-n", "-f", str(top), "-C", str(tmp_path), target, "RESULTS=results"],
                              capture_output=True, text=True, check=True).stdout
-        for e in by_target[target]:
-            dtype = "bf16" if e.name in ("centering", "none") else "fp32"  # the two largest networks in bf16
-            folder = e.checkpoint.rsplit("/", 1)[0]  # results/checkpoints/<experiment>/<entry>
+        for e in by_target.get(target, []):
+            continued = "continue_from" in (e.train or {})
+            # the two largest networks in bf16; a continuation is published in fp32
+            dtype = "bf16" if e.name in ("centering", "none") and not continued else "fp32"
+            folder = e.checkpoint.rsplit("/", 1)[0]  # results/checkpoints/[<preset>/]<experiment>/<entry>
             run = "runs/" + folder[len("results/checkpoints/"):]
             assert f"agents.checkpoint publish {run} {folder} --dtype {dtype}" in dry, (target, e.name)
-            if e.train:  # the entry that owns the checkpoint: trained with its registry arguments
+            if continued:  # another preset's recipe on a published agent (agents.run.continuation_config)
+                cmd = (f"--preset {e.train['preset']} --continue-from {e.train['continue_from']} --threads 1 "
+                       f"--out {run} --resume-if-started")
+                assert any(" ".join(line.split()).endswith(cmd) for line in dry.replace("\\\n", " ").splitlines()), (
+                    target, e.name)
+            elif e.train:  # the entry that owns the checkpoint: trained with its registry arguments
                 d = " ".join(map(str, e.train["difficulty"]))
                 sets = "".join(f" --set {kv}" for kv in e.train.get("set", []))
                 cmd = (f"--variant {e.train['variant']} --penalty {e.train['penalty']} --difficulty {d} "
@@ -463,9 +503,9 @@ def test_makefile_trains_every_registry_agent(tmp_path):
 
 
 def test_stage1_copies_only_identical_evaluations(tmp_path, capsys):
-    """fig3's RTN entry copies table2's evaluation of the same checkpoint bytes; table2's `none` entry
-    (same bytes at its own path, but the registry expects another variant) is never a copy: it is loaded,
-    fails, and is listed as a wrong checkpoint."""
+    """fig4's shortest-path entry copies table2's evaluation of the same checkpoint bytes; table2's
+    `none` entry (same bytes at its own path, but the registry expects another variant) is never a copy:
+    it is loaded, fails, and is listed as a wrong checkpoint."""
     from paper_figures.experiments import evaluation_key
     results = tmp_path / "results"
     reg = load_registry()
@@ -478,10 +518,11 @@ def test_stage1_copies_only_identical_evaluations(tmp_path, capsys):
     src = write_episodes(results, "table2", gc.name, synthetic("rtn", explore=0.9, ret=0.9, sha=sha,
                                                                variant=gc.variant))
     src.with_name(f"{gc.name}.meta.json").write_text(json.dumps({"key": key, "policy_info": {"preset": "cpu"}}))
-    assert main(["evaluate", "fig3", "--entries", "rtn", "--episodes", "20", "--results", str(results), "--reuse"]) == 0
-    assert (results / "fig3/episodes/rtn.csv").read_bytes() == src.read_bytes()
+    assert main(["evaluate", "fig4", "--entries", "shortest_path", "--episodes", "20", "--results", str(results),
+                 "--reuse"]) == 0
+    assert (results / "fig4/episodes/shortest_path.csv").read_bytes() == src.read_bytes()
     # without --reuse a table on disk is never taken for this machine's evaluation (here: it is loaded and fails)
-    assert main(["evaluate", "fig3", "--entries", "rtn", "--episodes", "20", "--results", str(results)]) == 1
+    assert main(["evaluate", "fig4", "--entries", "shortest_path", "--episodes", "20", "--results", str(results)]) == 1
     assert main(["evaluate", "table2", "--entries", "none", "--episodes", "20", "--results", str(results)]) == 1
     assert not (results / "table2/episodes/none.csv").exists()
     missing = {m["entry"]: m for m in json.loads((results / "table2/missing.json").read_text())["missing"]}
