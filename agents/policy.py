@@ -20,6 +20,7 @@ import torch
 from agents.checkpoint import CheckpointError, check_same_network, load_policy_weights, network_info
 from agents.config import flat_config_dict
 from agents.fast.centered import centered_q
+from agents.fast.uncentred import uncentred_q
 from agents.fast.fused_q import fused_available, fused_q
 from agents.fast.kernels import kernels, resolve_precision
 from agents.network import QNetwork, params_of, q_with_params
@@ -198,6 +199,11 @@ def select_actions(q: torch.Tensor, selection: ActionSelection, land_ok: np.ndar
                     q.argmax(dim=1).numpy())
 
 
+SHARED_CONV_VARIANTS = ("none", "global_local", "centering")
+"""The networks whose convolutions see one map per team (all but RTN-Explorer's, whose global-local
+views of the centred map are the UAV's own), run once per environment in inference."""
+
+
 class RTNPolicy:
     """A trained Q-network as a batched `benchmark.policy.Policy`: greedy (argmax Q) by default.
 
@@ -207,8 +213,10 @@ class RTNPolicy:
         precision the network was trained with where that is native here, else fp32 (bf16 weights
         widen to fp32 exactly; `agents.fast.kernels`). action_selection: `benchmark.policy.ActionSelection`
         or its text ("greedy", "softmax:0.1", "epsilon:0.05"); sampled kinds draw from streams keyed by
-        (`seed`, episode id, step). meta: extra `describe()` fields. centered_conv: False keeps the
-        centering-only network on the per-UAV path (`agents.fast.centered`; for comparison).
+        (`seed`, episode id, step). meta: extra `describe()` fields. shared_conv: False keeps the
+        networks of one map branch (`none`, `global_local`, `centering`) on the per-UAV path instead of
+        running their convolutions once per environment (`agents.fast.uncentred`, `agents.fast.centered`;
+        for comparison).
     """
 
     name = "rtn"
@@ -216,7 +224,7 @@ class RTNPolicy:
     def __init__(self, net: QNetwork, config, *, device: str | torch.device = "auto", precision: str = "auto",
                  action_selection: ActionSelection | str = "greedy", seed: int = 0, meta: dict | None = None,
                  channels_last: bool | None = None, pad: int | None = None, energy_scale: int | None = None,
-                 centered_conv: bool = True):
+                 shared_conv: bool = True):
         cfg = config.to_dict() if hasattr(config, "to_dict") else flat_config_dict(config)
         self.config = cfg
         self.variant = cfg["variant"]
@@ -244,18 +252,19 @@ class RTNPolicy:
         self.action_selection = ActionSelection.parse(action_selection)
         self.seed = int(seed)
         self.meta = dict(meta or {})
-        # the centering-only network's convolutions once per environment (agents.fast.centered) where the
-        # fused fp32 kernels run: None until the first batch has checked it against the per-UAV path
-        self._centered: bool | None = None
-        self._centered_why = ""
-        if self.variant != "centering":
-            self._centered, self._centered_why = False, ""
-        elif not centered_conv:
-            self._centered, self._centered_why = False, "off: centered_conv=False"
+        # every network but RTN-Explorer's runs its convolutions once per environment where the fused
+        # fp32 kernels run (a team shares its map: agents.fast.uncentred, agents.fast.centered): None
+        # until the first batch has checked it against the per-UAV path
+        self._shared: bool | None = None
+        self._shared_why = ""
+        if self.variant not in SHARED_CONV_VARIANTS:
+            self._shared, self._shared_why = False, ""
+        elif not shared_conv:
+            self._shared, self._shared_why = False, "off: shared_conv=False"
         elif self.own_cell_mark:
-            self._centered, self._centered_why = False, "off: own_cell_mark gives every UAV its own map"
+            self._shared, self._shared_why = False, "off: own_cell_mark gives every UAV its own map"
         elif self.device.type != "cpu" or self.precision != "fp32" or not kernels().fused_fp32:
-            self._centered, self._centered_why = False, "off: needs the fused fp32 kernels on the CPU"
+            self._shared, self._shared_why = False, "off: needs the fused fp32 kernels on the CPU"
 
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike, device: str | torch.device = "auto", *,
@@ -295,8 +304,8 @@ class RTNPolicy:
         if obs.maps.shape[-1] != self.net.map_size:
             raise ValueError(f"observation maps are {obs.maps.shape[-1]} cells wide; the network was built "
                              f"for {self.net.map_size}")
-        if self._centered is not False and obs.active.any():
-            return self._centered_q_values(obs)
+        if self._shared is not False and obs.active.any():
+            return self._shared_q_values(obs)
         envs, uavs, packed, energy = pack_active(obs, self.variant, self.g, self.l, self.energy_scale,
                                                  own_cell_mark=self.own_cell_mark)
         q = batched_q(self._acting, packed, energy, self.variant, g=self.g, energy_scale=self.energy_scale,
@@ -304,22 +313,28 @@ class RTNPolicy:
                       pad=self.pad, max_rows=obs.active.size)
         return envs, uavs, q
 
-    def _centered_q_values(self, obs):
-        """`q_values` by `agents.fast.centered.centered_q`. On the first batch both paths run: the shared
-        convolutions are used from then on only if their Q-values equal the per-UAV path's bit for bit."""
-        envs, uavs = np.nonzero(obs.active)
+    def _shared_q_values(self, obs):
+        """`q_values` with each environment's convolutions run once (`agents.fast.centered.centered_q`,
+        `agents.fast.uncentred.uncentred_q`). On the first batch both paths run: the shared convolutions
+        are used from then on only if their Q-values equal the per-UAV path's bit for bit."""
+        rows = padded_rows(int(obs.active.sum()), self.pad, obs.active.size)
         with torch.inference_mode():
-            q = centered_q(self.net, params_of(self._acting), quantize_maps(torch.from_numpy(obs.maps), self.energy_scale),
-                           torch.from_numpy(envs), torch.from_numpy(np.ascontiguousarray(obs.position[envs, uavs])),
-                           torch.from_numpy(np.ascontiguousarray(obs.energy[envs, uavs], dtype=np.float32)),
-                           energy_scale=self.energy_scale, rows=padded_rows(len(envs), self.pad, obs.active.size),
-                           channels_last=self.channels_last)
-        if self._centered is None:
-            self._centered = False  # the reference path below, not this one
+            if self.variant == "centering":
+                envs, uavs = np.nonzero(obs.active)
+                q = centered_q(self.net, params_of(self._acting), quantize_maps(torch.from_numpy(obs.maps), self.energy_scale),
+                               torch.from_numpy(envs), torch.from_numpy(np.ascontiguousarray(obs.position[envs, uavs])),
+                               torch.from_numpy(np.ascontiguousarray(obs.energy[envs, uavs], dtype=np.float32)),
+                               energy_scale=self.energy_scale, rows=rows, channels_last=self.channels_last)
+            else:
+                envs, uavs, packed, energy = pack_active(obs, self.variant, self.g, self.l, self.energy_scale)
+                q = uncentred_q(self.net, params_of(self._acting), packed, envs, energy, g=self.g,
+                                energy_scale=self.energy_scale, rows=rows, channels_last=self.channels_last)
+        if self._shared is None:
+            self._shared = False  # the reference path below, not this one
             e, u, ref = self.q_values(obs)
             same = torch.equal(q, ref)
-            self._centered = same
-            self._centered_why = "on" if same else (
+            self._shared = same
+            self._shared_why = "on" if same else (
                 f"off: differs from the per-UAV path on the first batch (max |dQ| {float((q - ref).abs().max()):.3g})")
             return e, u, ref
         return envs, uavs, q
@@ -356,7 +371,7 @@ class RTNPolicy:
             "precision": self.precision,
             "kernels": kernels().to_dict() if self.device.type == "cpu" else {"device": str(self.device)},
         }
-        if self.variant == "centering":
-            out["centered_conv"] = self._centered_why if self._centered is not None else "not checked yet"
+        if self.variant in SHARED_CONV_VARIANTS:
+            out["shared_conv"] = self._shared_why if self._shared is not None else "not checked yet"
         out.update({k: v for k, v in self.meta.items() if k not in out})
         return out

@@ -119,12 +119,12 @@ def _episodes_per_min(policy, config: WorldConfig, episodes: int, uavs: int, rep
 
 
 def _agent_steps_per_s(num_envs: int, uavs: int, iters: int, repeats: int, precision: str = "auto",
-                       variant: str = "global_local+centering", centered_conv: bool = True) -> float:
+                       variant: str = "global_local+centering", shared_conv: bool = True) -> float:
     """Greedy `RTNPolicy.act` over every active UAV of `num_envs` envs (random weights: the speed does
     not depend on them) of a bf16-trained agent (the `cpu` preset's): agent-steps per second.
     precision: "auto" (what such a checkpoint runs in here: bf16 where native, else fp32), "bf16"
-    (emulated where not native) or "fp32". centered_conv: RTNPolicy's (the centering-only network's
-    convolutions once per environment, or per UAV)."""
+    (emulated where not native) or "fp32". shared_conv: RTNPolicy's (a network of one map branch runs
+    its convolutions once per environment, or per UAV)."""
     from agents.network import QNetwork
     from agents.policy import RTNPolicy
 
@@ -133,7 +133,7 @@ def _agent_steps_per_s(num_envs: int, uavs: int, iters: int, repeats: int, preci
     config = WorldConfig()
     state = reset(sample_episodes(0, np.arange(num_envs), config, num_uavs=uavs), config)
     policy = RTNPolicy(QNetwork(variant).eval(), {"variant": variant, "precision": "bf16", "channels_last": True},
-                       device="cpu", precision=precision, centered_conv=centered_conv)
+                       device="cpu", precision=precision, shared_conv=shared_conv)
     obs = observe(state, config)
     policy.begin(state, np.arange(num_envs))
     agents_per_call = int(state.active.sum())
@@ -174,6 +174,10 @@ def bench_eval(quick: bool = False, repeats: int = 5) -> dict:
         "eval_agent_steps_per_s_centering_fp32": {
             mode: _agent_steps_per_s(num_envs, uavs, max(1, iters // 5), repeats, "fp32", "centering", mode == "shared")
             for mode in ("shared", "per_uav")},
+        # the two uncentred networks, fp32: a team's views are the same, so the convolutions run once per environment
+        **{f"eval_agent_steps_per_s_{variant}_fp32": {
+            mode: _agent_steps_per_s(num_envs, uavs, max(1, iters // 2), repeats, "fp32", variant, mode == "shared")
+            for mode in ("shared", "per_uav")} for variant in ("none", "global_local")},
         "eval_config": {"baseline_episodes": episodes, "uavs": uavs, "world": "paper", "repeats": repeats,
                         "agent_batch": f"{num_envs} envs x {uavs} UAVs",
                         "agent_timed": "agents.policy.RTNPolicy.act (greedy, global_local+centering, random weights, cpu)",

@@ -267,7 +267,8 @@ def test_bench_section_quick():
     assert out["frontier_episodes_per_min"] > 0 and out["random_episodes_per_min"] > 0
     assert min(out[f"eval_agent_steps_per_s{k}"] for k in ("", "_bf16", "_fp32")) > 0  # the chosen path, and both
     assert out["eval_precision_chosen"] == resolve_precision("auto")
-    assert min(out["eval_agent_steps_per_s_centering_fp32"][k] for k in ("shared", "per_uav")) > 0
+    for net in ("centering", "none", "global_local"):  # each one-branch network, its convolutions shared or not
+        assert min(out[f"eval_agent_steps_per_s_{net}_fp32"][k] for k in ("shared", "per_uav")) > 0
     m = machine()  # every bench output says what it ran on
     assert m["kernels"] == kernels().to_dict() and m["cpu"] and m["cores"] >= 1
 

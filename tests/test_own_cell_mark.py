@@ -67,7 +67,7 @@ def test_policy_and_trainer_read_the_config():
     assert torch.equal(plain[0], plain[1]) and not torch.equal(marked[0], marked[1])
     pol = RTNPolicy(QNetwork("centering").eval(), make_config("smoke", variant="centering", own_cell_mark=True),
                     device="cpu", precision="fp32")
-    assert pol.describe()["centered_conv"] == "off: own_cell_mark gives every UAV its own map"
+    assert pol.describe()["shared_conv"] == "off: own_cell_mark gives every UAV its own map"
 
 
 def test_the_trainer_stores_marked_views(tmp_path):
