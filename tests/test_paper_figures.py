@@ -120,12 +120,18 @@ def test_registry_matches_the_paper():
     for exp in reg.values():
         assert {"frontier", "random"} <= {e.policy for e in exp.entries}, exp.name
         assert exp.uavs == UAVS
-    # fig3 compares the headline's seed-0 agent (cpu_anneal) with return-on-half-energy around it;
-    # fig4's shortest path and fig5's [1,1] reuse table2's RTN-Explorer
+    # fig3 compares the headline's seed-0 agent (cpu_anneal) with return-on-half-energy around it, and
+    # fig4's shortest path is that agent; fig5's [1,1] reuses table2's RTN-Explorer (the `cpu` preset)
     assert reg["fig3"].entry("rtn").checkpoint == ANNEAL_RTN == reg["headline"].entry("s0").checkpoint
     her = reg["fig3"].entry("half_energy_return")
     assert her.policy == "half_energy_return" and her.inner == "rtn" and her.checkpoint == ANNEAL_RTN
-    assert reg["fig4"].entry("shortest_path").checkpoint == RTN
+    assert reg["fig4"].entry("shortest_path").checkpoint == ANNEAL_RTN
+    # fig4's other penalties: their `cpu` agents continued with cpu_anneal's last steps
+    for p in ("constant", "euclidean", "manhattan"):
+        e = reg["fig4"].entry(p)
+        assert (e.checkpoint, e.train_target, e.train["preset"], e.train["continue_from"]) == (
+            f"results/checkpoints/cpu_anneal/fig4/{p}/agent.pt", "train-fig4-anneal", "cpu_anneal",
+            f"results/checkpoints/fig4/{p}")
     assert {e.penalty for e in reg["fig4"].entries if e.policy == "rtn"} == {"shortest_path", "constant", "euclidean",
                                                                              "manhattan"}
     assert reg["fig5"].entry("d1_1").checkpoint == RTN
@@ -309,10 +315,9 @@ def test_stale_checkpoint_is_not_shown(tmp_path):
 
 def test_text_claims(tmp_path):
     results = tmp_path / "results"
-    sp = fake_checkpoint(results, RTN)
-    cells = {"shortest_path": (RTN, sp, 0.95), "constant": ("results/checkpoints/fig4/constant/agent.pt", None, 0.05),
-             "euclidean": ("results/checkpoints/fig4/euclidean/agent.pt", None, 0.70),
-             "manhattan": ("results/checkpoints/fig4/manhattan/agent.pt", None, 0.90)}
+    fig4 = load_registry()["fig4"]
+    cells = {name: (fig4.entry(name).checkpoint, None, ret)
+             for name, ret in (("shortest_path", 0.95), ("constant", 0.05), ("euclidean", 0.70), ("manhattan", 0.90))}
     frames = {}
     for k, (name, (rel, sha, ret)) in enumerate(cells.items()):
         sha = sha or fake_checkpoint(results, rel)
@@ -503,20 +508,20 @@ def test_makefile_trains_every_registry_agent(tmp_path):
 
 
 def test_stage1_copies_only_identical_evaluations(tmp_path, capsys):
-    """fig4's shortest-path entry copies table2's evaluation of the same checkpoint bytes; table2's
+    """fig4's shortest-path entry copies fig3's evaluation of the same checkpoint bytes; table2's
     `none` entry (same bytes at its own path, but the registry expects another variant) is never a copy:
     it is loaded, fails, and is listed as a wrong checkpoint."""
     from paper_figures.experiments import evaluation_key
     results = tmp_path / "results"
     reg = load_registry()
-    sha = fake_checkpoint(results, RTN)
+    sha = fake_checkpoint(results, ANNEAL_RTN)
     none_rel = reg["table2"].entry("none").checkpoint
     (results / none_rel[len("results/"):]).parent.mkdir(parents=True)
-    shutil.copyfile(results / RTN[len("results/"):], results / none_rel[len("results/"):])
-    gc = reg["table2"].entry("global_local+centering")
+    shutil.copyfile(results / ANNEAL_RTN[len("results/"):], results / none_rel[len("results/"):])
+    gc = reg["fig3"].entry("rtn")
     key = evaluation_key(gc, results, world="paper", seed=0, episodes=20, uavs=UAVS)
-    src = write_episodes(results, "table2", gc.name, synthetic("rtn", explore=0.9, ret=0.9, sha=sha,
-                                                               variant=gc.variant))
+    src = write_episodes(results, "fig3", gc.name, synthetic("rtn", explore=0.9, ret=0.9, sha=sha,
+                                                             variant=gc.variant))
     src.with_name(f"{gc.name}.meta.json").write_text(json.dumps({"key": key, "policy_info": {"preset": "cpu"}}))
     assert main(["evaluate", "fig4", "--entries", "shortest_path", "--episodes", "20", "--results", str(results),
                  "--reuse"]) == 0
