@@ -199,12 +199,11 @@ def continuation_config(published_dir: str | Path, recipe: TrainConfig | None = 
     if refused:
         raise ValueError(f"a continued run keeps its problem and network: {', '.join(refused)} cannot be changed "
                          f"(fixed: {', '.join(CONTINUE_FIXED)})")
-    fixed = dict(variant=src.variant, episode=src.episode, global_cell=src.global_cell, local_size=src.local_size,
-                 own_cell_mark=src.own_cell_mark, seed=src.seed if seed is None else seed)
-    cfg = src if recipe is None else with_overrides(recipe, **fixed)
-    if seed is not None:
-        cfg = with_overrides(cfg, seed=seed)
-    return continued_config(published_dir, with_overrides(cfg, **(overrides or {})))
+    cfg = src if recipe is None else with_overrides(
+        recipe, variant=src.variant, episode=src.episode, global_cell=src.global_cell, local_size=src.local_size,
+        own_cell_mark=src.own_cell_mark, seed=src.seed)
+    changes = {**(overrides or {}), **({} if seed is None else {"seed": seed})}
+    return continued_config(published_dir, with_overrides(cfg, **changes))
 
 
 def _continue_recipe(published_dir: str | Path, cfg: TrainConfig) -> dict:

@@ -119,11 +119,10 @@ def _continue(args, argv, progress) -> str:
     continuation is resumed and a finished one left alone (`agents.run.train_cell`)."""
     from agents.run import continuation_config, refuse_existing_run, train_cell
 
-    overrides = parse_overrides(args.overrides)
-    recipe = None if args.preset is None else make_config(args.preset, **overrides)
-    cfg = continuation_config(args.continue_from, recipe, overrides=overrides, seed=args.seed)
-    runs = dict(total_gradient_steps=args.steps, device=args.device, threads=args.threads)
-    cfg = with_overrides(cfg, **{k: v for k, v in runs.items() if v is not None})
+    recipe = None if args.preset is None else make_config(args.preset)
+    cfg = continuation_config(args.continue_from, recipe, overrides=parse_overrides(args.overrides), seed=args.seed)
+    run_changes = dict(total_gradient_steps=args.steps, device=args.device, threads=args.threads)
+    cfg = with_overrides(cfg, **{k: v for k, v in run_changes.items() if v is not None})
     if not args.resume_if_started:
         refuse_existing_run(args.out)
     action, step = train_cell(cfg, args.out, progress=progress, argv=argv, continue_from=args.continue_from)
