@@ -317,18 +317,18 @@ class RTNPolicy:
         """`q_values` with each environment's convolutions run once (`agents.fast.centered.centered_q`,
         `agents.fast.uncentred.uncentred_q`). On the first batch both paths run: the shared convolutions
         are used from then on only if their Q-values equal the per-UAV path's bit for bit."""
-        rows = padded_rows(int(obs.active.sum()), self.pad, obs.active.size)
+        envs, uavs = np.nonzero(obs.active)
+        rows = padded_rows(len(envs), self.pad, obs.active.size)
+        q_maps = quantize_maps(torch.from_numpy(obs.maps), self.energy_scale)
+        energy = torch.from_numpy(np.ascontiguousarray(obs.energy[envs, uavs], dtype=np.float32))
         with torch.inference_mode():
             if self.variant == "centering":
-                envs, uavs = np.nonzero(obs.active)
-                q = centered_q(self.net, params_of(self._acting), quantize_maps(torch.from_numpy(obs.maps), self.energy_scale),
-                               torch.from_numpy(envs), torch.from_numpy(np.ascontiguousarray(obs.position[envs, uavs])),
-                               torch.from_numpy(np.ascontiguousarray(obs.energy[envs, uavs], dtype=np.float32)),
+                q = centered_q(self.net, params_of(self._acting), q_maps, torch.from_numpy(envs),
+                               torch.from_numpy(np.ascontiguousarray(obs.position[envs, uavs])), energy,
                                energy_scale=self.energy_scale, rows=rows, channels_last=self.channels_last)
             else:
-                envs, uavs, packed, energy = pack_active(obs, self.variant, self.g, self.l, self.energy_scale)
-                q = uncentred_q(self.net, params_of(self._acting), packed, envs, energy, g=self.g,
-                                energy_scale=self.energy_scale, rows=rows, channels_last=self.channels_last)
+                q = uncentred_q(self.net, params_of(self._acting), q_maps, torch.from_numpy(envs), energy, g=self.g,
+                                l=self.l, energy_scale=self.energy_scale, rows=rows, channels_last=self.channels_last)
         if self._shared is None:
             self._shared = False  # the reference path below, not this one
             e, u, ref = self.q_values(obs)

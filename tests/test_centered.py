@@ -16,7 +16,7 @@ from agents.fast.uncentred import uncentred_q
 from agents.fast.kernels import kernels
 from agents.network import QNetwork, params_of
 from agents.policy import RTNPolicy, batched_q, pack_active, padded_rows
-from agents.processing import DEFAULT_GLOBAL_CELL, quantize_maps
+from agents.processing import DEFAULT_GLOBAL_CELL, DEFAULT_LOCAL_SIZE, quantize_maps
 from benchmark.env import VectorEnv, observe
 
 fused_fp32 = pytest.mark.skipif(not kernels().fused_fp32, reason="the fused fp32 kernels are off here (portable path)")
@@ -68,11 +68,13 @@ def test_uncentred_q_is_the_per_uav_fused_path_bit_for_bit(variant):
     for rows, channels_last in ((k, True), (padded_rows(k, 16, obs.active.size), True), (k, False)):
         ref = batched_q(net, packed, energy, variant, precision="fp32", channels_last=channels_last, pad=rows,
                         max_rows=rows)
-        got = uncentred_q(net, params_of(net), packed, envs, energy, g=DEFAULT_GLOBAL_CELL, energy_scale=450, rows=rows,
-                          channels_last=channels_last)
+        got = uncentred_q(net, params_of(net), quantize_maps(torch.from_numpy(obs.maps)), torch.from_numpy(envs),
+                          torch.from_numpy(energy), g=DEFAULT_GLOBAL_CELL, l=DEFAULT_LOCAL_SIZE, energy_scale=450,
+                          rows=rows, channels_last=channels_last)
         assert got.shape == (k, 6) and torch.equal(got, ref), (rows, channels_last)
     with pytest.raises(ValueError, match="centres each UAV's view"):
-        uncentred_q(_net(), params_of(_net()), packed, envs, energy, g=DEFAULT_GLOBAL_CELL, energy_scale=450, rows=k)
+        uncentred_q(_net(), params_of(_net()), quantize_maps(torch.from_numpy(obs.maps)), torch.from_numpy(envs),
+                    torch.from_numpy(energy), g=DEFAULT_GLOBAL_CELL, l=DEFAULT_LOCAL_SIZE, energy_scale=450, rows=k)
 
 
 @fused_fp32

@@ -12,34 +12,33 @@ batch and otherwise keeps the per-UAV path (`agents.policy`).
 """
 from __future__ import annotations
 
-from typing import Sequence
-
-import numpy as np
 import torch
 import torch.nn.functional as F
 
 from agents.fast.flatten import flatten_features
-from agents.processing import PackedView, uses_centering, views_to_float
+from agents.processing import process_packed, uses_centering, views_to_float
 
 __all__ = ["uncentred_q"]
 
 
-def uncentred_q(net, params: dict[str, torch.Tensor], packed: Sequence[PackedView], envs: np.ndarray,
-                energy: np.ndarray, *, g: int, energy_scale: int, rows: int,
+def uncentred_q(net, params: dict[str, torch.Tensor], q_maps: torch.Tensor, envs: torch.Tensor,
+                energy: torch.Tensor, *, g: int, l: int, energy_scale: int, rows: int,
                 channels_last: bool = True) -> torch.Tensor:
     """Q-values float32 ``[k, A]`` of k UAVs of an uncentred `net` (weights `params`, float32), the
     values of `agents.fast.fused_q` on their views.
 
-    packed: the k UAVs' `process_packed` views (`pack_active`); envs: int ``[k]``, the environment
-    each UAV is in; energy: float32 ``[k]``, the scalar input; rows >= k: the batch the dense head
-    runs at (the per-UAV path's padded batch, so that its matrix products see the same shapes);
-    channels_last: the memory format the per-UAV path convolves in."""
+    q_maps: int16 ``[E, C, M, M]`` (`quantize_maps` of the observation); envs: long ``[k]``, the row of
+    q_maps each UAV is in; energy: float32 ``[k]``, the scalar input; g, l: the global cell and local
+    size of global_local's views; rows >= k: the batch the dense head runs at (the per-UAV path's
+    padded batch, so that its matrix products see the same shapes); channels_last: the memory format
+    the per-UAV path convolves in."""
     if uses_centering(net.variant):
         raise ValueError(f"uncentred_q: variant {net.variant!r} centres each UAV's view (agents.fast.centered)")
-    _, first, inverse = np.unique(envs, return_index=True, return_inverse=True)
-    first, inverse = torch.from_numpy(first), torch.from_numpy(inverse.reshape(-1))
-    views = views_to_float([(v[0].index_select(0, first), v[1].index_select(0, first)) for v in packed],
-                           net.variant, g, energy_scale=energy_scale, channels_last=channels_last)
+    used, row_env = torch.unique(envs, return_inverse=True)
+    # each environment's views once (an uncentred variant ignores the positions)
+    packed = process_packed(q_maps.index_select(0, used), torch.zeros((len(used), 2), dtype=torch.long), net.variant,
+                            g, l, energy_scale=energy_scale)
+    views = views_to_float(packed, net.variant, g, energy_scale=energy_scale, channels_last=channels_last)
     conv_pw = torch.ops.mkldnn._convolution_pointwise
     convs, linears = net.layers()
     feats = []
@@ -47,11 +46,11 @@ def uncentred_q(net, params: dict[str, torch.Tensor], packed: Sequence[PackedVie
         for n in names:
             x = conv_pw(x, params[n + ".weight"], params[n + ".bias"], [0, 0], [1, 1], [1, 1], 1, "relu", [], "")
         feats.append(flatten_features(x))                             # [U, D_branch], one row per environment
-    k = len(inverse)
+    k = int(envs.shape[0])
     per_env = torch.cat(feats, dim=1)
     h = torch.zeros(rows, per_env.shape[1] + 1, dtype=torch.float32)
-    h[:k, :-1] = per_env.index_select(0, inverse)
-    h[:k, -1] = torch.from_numpy(np.ascontiguousarray(energy, dtype=np.float32))
+    h[:k, :-1] = per_env.index_select(0, row_env)
+    h[:k, -1] = energy
     linear_pw = torch.ops.mkldnn._linear_pointwise
     for name in linears[:-1]:
         h = linear_pw(h, params[name + ".weight"], params[name + ".bias"], "relu", [], "")
