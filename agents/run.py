@@ -40,7 +40,7 @@ import torch
 from agents.checkpoint import (POLICY_FORMAT, TRAIN_FORMAT, CheckpointError, check_same_network, checkpoint_paths,
                                file_sha256, latest_checkpoint, load_checkpoint, network_info)
 from agents.config import TrainConfig, config_from_dict, with_overrides
-from agents.run_folder import default_run_dir, git_info, refuse_existing_run
+from agents.run_folder import clear_unstarted_run, default_run_dir, git_info, refuse_existing_run
 from agents.trainer import Trainer
 
 __all__ = ["train", "resume", "train_cell", "continue_from_policy", "continued_config", "CONTINUE_EPISODE_OFFSET",
@@ -109,16 +109,16 @@ RUN_CHANGES = ("total_gradient_steps", "device", "threads")
 
 
 def train_cell(cfg: TrainConfig, run_dir: str | Path, progress: bool | None = None, argv=None, keep=(),
-               clear_unstarted: bool = False, continue_from: str | Path | None = None) -> tuple[str, int]:
+               continue_from: str | Path | None = None) -> tuple[str, int]:
     """Make `run_dir`'s run of `cfg`, whatever state it is in; returns (what was done, gradient steps of
     its newest checkpoint).
 
     finished (policy.pt exists): nothing is done. Started (a checkpoint exists): resumed, after checking
     that it was started with `cfg` (a ValueError names the fields that differ; only RUN_CHANGES may).
     New: trained from scratch, or with `continue_from` (a published run) continued from it
-    (`continue_from_policy`, whose config `continued_config(continue_from, cfg)` must be `cfg`); a folder
-    that holds files but no checkpoint is refused (FileExistsError), or emptied but for `keep` with
-    clear_unstarted (the sweep's cells: what a run killed before its first checkpoint left)."""
+    (`continue_from_policy`, whose config `continued_config(continue_from, cfg)` must be `cfg`). A run
+    stopped before its first checkpoint holds nothing to resume: its own files (`RUN_FOLDER_FILES`) are
+    removed and it starts again; a folder that holds anything else but `keep` is refused (FileExistsError)."""
     run_dir = Path(run_dir)
     if continue_from is not None and continued_config(continue_from, cfg) != cfg:
         raise ValueError(f"cfg is not a continuation of {continue_from}: pass continued_config({continue_from!s}, cfg)")
@@ -137,10 +137,7 @@ def train_cell(cfg: TrainConfig, run_dir: str | Path, progress: bool | None = No
                threads=cfg.speed.threads, argv=argv)
         action = f"resumed from gradient step {step}"
     else:
-        if clear_unstarted and run_dir.is_dir():
-            for p in run_dir.iterdir():
-                if p.name not in keep:
-                    shutil.rmtree(p) if p.is_dir() else p.unlink()
+        clear_unstarted_run(run_dir, keep)
         if continue_from is None:
             train(cfg, run_dir, progress=progress, argv=argv, keep=keep)
             action = "trained"

@@ -146,6 +146,26 @@ def refuse_existing_run(run_dir: str | Path, keep=()) -> None:
         raise FileExistsError(f"--out {run_dir} is not an empty folder and holds no run; give a new or empty folder")
 
 
+RUN_FOLDER_FILES = ("config.json", ".config.json.tmp", "command.txt", "git.json", "metrics.csv", "eval.csv",
+                    "checkpoints")
+"""What `RunFolder` writes before a run's first checkpoint."""
+
+
+def clear_unstarted_run(run_dir: str | Path, keep=()) -> None:
+    """Remove what a run stopped before its first checkpoint left in `run_dir` (`RUN_FOLDER_FILES`, with
+    checkpoints/ empty), so that it can start again; a folder holding anything else but `keep` is left
+    as it is (`refuse_existing_run` then names it)."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir() or checkpoint_paths(run_dir):
+        return
+    entries = [p for p in run_dir.iterdir() if p.name not in keep]
+    ckpts = run_dir / "checkpoints"
+    if any(p.name not in RUN_FOLDER_FILES for p in entries) or (ckpts.is_dir() and any(ckpts.iterdir())):
+        return
+    for p in entries:
+        shutil.rmtree(p) if p.is_dir() else p.unlink()
+
+
 def default_run_dir(cfg: TrainConfig, root: str | Path = "runs") -> Path:
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     return Path(root) / f"{stamp}_{cfg.variant}_{cfg.episode.penalty}"

@@ -451,7 +451,7 @@ def _train_cell(cell: dict, run_dir: Path) -> tuple[str, int]:
 
     cfg = config_from_dict(cell["config"])
     torch.set_num_threads(max(1, int(cell["threads"])))
-    return train_cell(cfg, run_dir, progress=False, keep=("sweep.log",), clear_unstarted=True,
+    return train_cell(cfg, run_dir, progress=False, keep=("sweep.log",),
                       continue_from=cell.get("continue_from"))
 
 

@@ -60,8 +60,9 @@ def build_train_parser() -> argparse.ArgumentParser:
                         "replay buffer and RNG states restart (see agents.run.continue_from_policy)")
     p.add_argument("--resume-if-started", action="store_true", dest="resume_if_started",
                    help="with --out: resume the run there if it has a checkpoint (it must have been started with "
-                        "the same config), do nothing if it is finished (policy.pt), else train it "
-                        "(agents.run.train_cell: what the sweep and the make targets use)")
+                        "the same config), do nothing if it is finished (policy.pt), else train it (a run stopped before "
+                        "its first checkpoint starts again) (agents.run.train_cell: what the sweep and the make "
+                        "targets use)")
     p.add_argument("--steps", type=int, default=None, help="total gradient steps (overrides the preset)")
     p.add_argument("--threads", type=int, default=None,
                    help="torch CPU threads (overrides the preset; 1 is more robust on a busy shared machine)")

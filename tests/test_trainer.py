@@ -563,6 +563,20 @@ def test_resume_if_started_trains_skips_resumes_and_refuses_another_config(tmp_p
     assert main_train(["--preset", "smoke", "--resume-if-started"]) == 2
     assert "--resume-if-started needs --out" in capsys.readouterr().err
 
+    # a process killed before its first checkpoint (no except block ran) left only the run's own files:
+    # nothing to resume, so it starts again; a folder that also holds a file of someone else's is refused
+    for p in (out / "checkpoints").iterdir():
+        p.unlink()
+    (out / "policy.pt").unlink()
+    assert main_train(argv) == 0
+    assert "(trained; gradient step 100)" in capsys.readouterr().out
+    (out / "policy.pt").unlink()
+    for p in (out / "checkpoints").iterdir():
+        p.unlink()
+    (out / "notes.txt").write_text("mine")
+    assert main_train(argv) == 2
+    assert "already holds a run" in capsys.readouterr().err and (out / "notes.txt").read_text() == "mine"
+
 
 def test_resume_without_checkpoint_is_a_clear_error(tmp_path, capsys):
     from suite.train_cli import main_train
