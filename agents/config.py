@@ -152,7 +152,19 @@ class TrainConfig:
     adam_eps: float = 1e-7
     """Adam epsilon; 1e-7 is the Keras default the (TensorFlow) ancestor ran with [ancestor]."""
     buffer_size: int = 50_000
-    """Replay buffer capacity in transitions, uniform sampling [paper]."""
+    """Replay buffer capacity in transitions [paper]."""
+    priority_exponent: float = 0.0
+    """0: uniform replay sampling [paper]. alpha > 0: proportional prioritized replay (Schaul et al.
+    2016): a transition is replayed with probability proportional to (|TD error of its last replay| +
+    0.001)^alpha, a new one at the largest priority so far, and its squared error weighted by the
+    importance-sampling weight (N P)^-w / max (w: `priority_correction_at`), so that the rare
+    transitions whose value is still wrong (a crash far from home, a landing) are replayed more often
+    than the many already learned [choice; `agents.replay.ReplayBuffer`]."""
+    priority_correction: float = 0.4
+    """Importance-sampling exponent w of prioritized replay at `priority_start`; it rises linearly to 1
+    (full correction) at `total_gradient_steps` (Schaul et al.: 0.4 -> 1) [choice]."""
+    priority_start: int = 0
+    """Gradient step at which the correction's rise begins (a continued run's first step, say)."""
     batch_size: int = 128
     """Minibatch size m [paper]."""
     total_gradient_steps: int = 3_000_000
@@ -288,11 +300,24 @@ class TrainConfig:
                              f"{self.weight_average_start} >= 0")
         if self.eval_episodes < 0 or self.eval_interval < 0:
             raise ValueError("eval_episodes and eval_interval must be >= 0")
+        if self.priority_exponent < 0 or not 0.0 <= self.priority_correction <= 1.0 or self.priority_start < 0:
+            raise ValueError(f"priority_exponent={self.priority_exponent} must be >= 0 (0: uniform replay), "
+                             f"priority_correction={self.priority_correction} in [0, 1] and priority_start="
+                             f"{self.priority_start} >= 0")
 
     def temperature_at(self, grad_step: int) -> float:
         """beta of the behaviour policy (Eq. 28) at gradient step `grad_step` (the schedule above)."""
         return _geometric(self.temperature, self.temperature_final, self.temperature_decay_start,
                           self.temperature_decay_steps, grad_step)
+
+    def priority_correction_at(self, grad_step: int) -> float:
+        """Importance-sampling exponent of prioritized replay at gradient step `grad_step`: from
+        `priority_correction` at `priority_start` linearly to 1 at `total_gradient_steps`."""
+        span = self.total_gradient_steps - self.priority_start
+        if span <= 0 or grad_step >= self.total_gradient_steps:
+            return 1.0
+        frac = max(0.0, (grad_step - self.priority_start) / span)
+        return self.priority_correction + (1.0 - self.priority_correction) * frac
 
     def lr_at(self, grad_step: int) -> float:
         """Adam learning rate for gradient step `grad_step` (0-based; the schedule above)."""

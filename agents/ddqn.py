@@ -39,10 +39,14 @@ def advantage_learning_target(y: torch.Tensor, q_target: torch.Tensor, action: t
     return y + alpha * (taken - q_target.max(dim=1).values)
 
 
-def td_loss(q: torch.Tensor, action: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Eq. 27: mean over the batch of (Q(s, a) - y)^2 on the taken action; returns (loss, Q(s, a) [B])."""
+def td_loss(q: torch.Tensor, action: torch.Tensor, target: torch.Tensor,
+            weight: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Eq. 27: mean over the batch of (Q(s, a) - y)^2 on the taken action; returns (loss, Q(s, a) [B]).
+    weight [B] (prioritized replay's importance-sampling weights): the mean of weight * (Q(s, a) - y)^2."""
     q_taken = q.gather(1, action.long().unsqueeze(1)).squeeze(1)
-    return F.mse_loss(q_taken, target), q_taken
+    if weight is None:
+        return F.mse_loss(q_taken, target), q_taken
+    return (weight * (q_taken - target).square()).mean(), q_taken
 
 
 @torch.no_grad()

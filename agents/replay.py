@@ -19,9 +19,10 @@ so it is overwritten only after the transition is: a stored link is valid as lon
 transition exists. This halves memory: RTN-Explorer needs 5,110 + 14 = 5,124 bytes per transition,
 256 MB for 50,000 (storing s' too would be 511 MB), plus one byte (`land_ok`) with the action mask.
 
-Sampling is uniform over the complete (non-pending) transitions, with the buffer's own
-`numpy.random.Generator` (its state is part of `state_dict`, so a resumed run samples the same
-minibatches).
+Sampling is uniform over the complete (non-pending) transitions [paper], or with `priority_exponent`
+> 0 proportional to priority (Schaul et al. 2016, without a sum tree: 50,000 slots are summed in well
+under a millisecond) [choice], with the buffer's own `numpy.random.Generator` (its state, and the
+priorities, are part of `state_dict`, so a resumed run samples the same minibatches).
 
 n-step returns (`n_step` > 1). `gather` follows the links from a sampled transition through at most
 n - 1 later transitions of the same UAV, stopping early at its last transition (done) or at one whose
@@ -42,7 +43,10 @@ from agents.processing import (DEFAULT_GLOBAL_CELL, DEFAULT_LOCAL_SIZE, ENERGY_S
                                branch_kinds, branch_shapes, validate_variant, views_to_float)
 from agents.fast.unpack import gather_float_views
 
-__all__ = ["ReplayBuffer", "Batch", "bytes_per_transition"]
+__all__ = ["ReplayBuffer", "Batch", "bytes_per_transition", "PRIORITY_EPS"]
+
+PRIORITY_EPS = 1e-3
+"""Added to |TD error| so that no transition's priority is 0 (it would never be replayed again)."""
 
 
 class Batch(NamedTuple):
@@ -71,15 +75,19 @@ class Batch(NamedTuple):
     land_ok: torch.Tensor | None = None
     """bool [B]: "land" is available at s (advantage learning's max over the actions of s); None as
     next_land_ok."""
+    weight: torch.Tensor | None = None
+    """float32 [B]: prioritized replay's importance-sampling weights (`ReplayBuffer.sample`); None with
+    uniform sampling."""
 
 
 def bytes_per_transition(variant: str, map_size: int = 32, channels: int = 6,
-                         g: int = DEFAULT_GLOBAL_CELL, l: int = DEFAULT_LOCAL_SIZE, land_ok: bool = True) -> int:
+                         g: int = DEFAULT_GLOBAL_CELL, l: int = DEFAULT_LOCAL_SIZE, land_ok: bool = True,
+                         prioritized: bool = False) -> int:
     """Bytes one slot of `ReplayBuffer` takes for `variant` (5,125 for RTN-Explorer at M = 32 with the
-    action mask's land_ok byte, 5,124 without)."""
+    action mask's land_ok byte, 5,124 without; 8 more with prioritized replay's float64 priority)."""
     views = sum((c - 1) * h * w * 1 + h * w * 2 for c, h, w in branch_shapes(variant, map_size, channels, g, l))
     # scalar energy float32 + action uint8 + reward float32 + done bool + next int32
-    return views + 4 + 1 + 4 + 1 + 4 + (1 if land_ok else 0)
+    return views + 4 + 1 + 4 + 1 + 4 + (1 if land_ok else 0) + (8 if prioritized else 0)
 
 
 class ReplayBuffer:
@@ -92,13 +100,20 @@ class ReplayBuffer:
         the stored energy units (the world's, `agents.policy.world_energy_scale`). seed: the sampler's seed.
         device: where sampled batches are put (storage stays in CPU memory).
         n_step, gamma: `gather` returns n-step returns discounted by gamma (module docstring); 1: one-step.
+        priority_exponent: 0: uniform sampling. alpha > 0: proportional prioritized replay (Schaul et
+        al. 2016): slot i is drawn with probability p_i^alpha / sum_j p_j^alpha over the complete
+        transitions, p_i = |TD error| + PRIORITY_EPS from its last replay (`update_priorities`), a new
+        transition at the largest p so far.
     """
 
     def __init__(self, capacity: int, variant: str, num_envs: int, num_uavs: int, map_size: int = 32,
                  channels: int = 6, g: int = DEFAULT_GLOBAL_CELL, l: int = DEFAULT_LOCAL_SIZE, seed: int = 0,
                  device: str | torch.device = "cpu", energy_scale: int = ENERGY_SCALE, store_land_ok: bool = False,
-                 n_step: int = 1, gamma: float = 1.0):
+                 n_step: int = 1, gamma: float = 1.0, priority_exponent: float = 0.0):
         self.variant = validate_variant(variant)
+        if float(priority_exponent) < 0:
+            raise ValueError(f"priority_exponent={priority_exponent} must be >= 0 (0: uniform sampling)")
+        self.priority_exponent = float(priority_exponent)
         if int(n_step) < 1:
             raise ValueError(f"n_step={n_step} must be >= 1 (1: one-step returns)")
         self.n_step, self.gamma = int(n_step), float(gamma)
@@ -121,6 +136,9 @@ class ReplayBuffer:
         self.next = torch.full((n,), -1, dtype=torch.int32)
         # one more byte per slot only for the action-mask option (agents.config.TrainConfig.action_mask)
         self.land_ok = torch.zeros(n, dtype=torch.bool) if store_land_ok else None
+        # prioritized replay: p_i^alpha per slot (float64, summed once per sample), and the largest p seen
+        self.priority = np.zeros(n, dtype=np.float64) if self.priority_exponent > 0 else None
+        self.max_priority = 1.0
         self.pending = np.full((self.num_envs, self.num_uavs), -1, dtype=np.int64)
         self.pos = 0        # next slot to write
         self.size = 0       # filled slots
@@ -132,7 +150,7 @@ class ReplayBuffer:
     @property
     def bytes_per_transition(self) -> int:
         return bytes_per_transition(self.variant, self.map_size, self.channels, self.g, self.l,
-                                    land_ok=self.land_ok is not None)
+                                    land_ok=self.land_ok is not None, prioritized=self.priority is not None)
 
     @property
     def nbytes(self) -> int:
@@ -140,7 +158,7 @@ class ReplayBuffer:
         tensors = [*self.binary, *self.energy_maps, self.scalar, self.action, self.reward, self.done, self.next]
         if self.land_ok is not None:
             tensors.append(self.land_ok)
-        return sum(t.numel() * t.element_size() for t in tensors)
+        return sum(t.numel() * t.element_size() for t in tensors) + (0 if self.priority is None else self.priority.nbytes)
 
     def __len__(self) -> int:
         return self.size
@@ -181,6 +199,8 @@ class ReplayBuffer:
                 raise ValueError("this buffer stores land_ok (action_mask); add() needs it")
             self.land_ok[st] = torch.from_numpy(np.asarray(land_ok, dtype=bool))
         self.next[st] = torch.from_numpy(np.where(done_np, slots, -1).astype(np.int32))
+        if self.priority is not None:
+            self.priority[slots] = self.max_priority ** self.priority_exponent
         prev = self.pending[envs, uavs]
         linked = prev >= 0
         if linked.any():
@@ -207,6 +227,32 @@ class ReplayBuffer:
             if tries > 1000:
                 raise RuntimeError("replay buffer holds no complete transition")
         return idx
+
+    def sample_prioritized(self, batch_size: int, correction: float) -> tuple[np.ndarray, np.ndarray]:
+        """[batch_size] slots drawn (with replacement) with probability P(i) = p_i^alpha / sum p^alpha among
+        complete transitions, and their importance-sampling weights (N P(i))^-correction / max, float32
+        [batch_size] (N: complete transitions; the max over the batch, as Schaul et al. normalise)."""
+        if self.priority is None:
+            raise RuntimeError("this buffer samples uniformly (priority_exponent=0)")
+        if self.size == 0:
+            raise RuntimeError("cannot sample from an empty replay buffer")
+        complete = self.next.numpy()[:self.size] >= 0
+        p = np.where(complete, self.priority[:self.size], 0.0)
+        cum = np.cumsum(p)
+        total = cum[-1]
+        if not total > 0:
+            raise RuntimeError("replay buffer holds no complete transition")
+        idx = np.searchsorted(cum, self.rng.random(batch_size) * total, side="right")
+        idx = np.minimum(idx, self.size - 1)
+        prob = p[idx] / total
+        w = (complete.sum() * prob) ** -float(correction)
+        return idx.astype(np.int64), (w / w.max()).astype(np.float32)
+
+    def update_priorities(self, idx: np.ndarray, td_error: np.ndarray) -> None:
+        """p_i = |td_error| + PRIORITY_EPS for the replayed slots idx [B] (a slot drawn twice keeps its last)."""
+        p = np.abs(np.asarray(td_error, dtype=np.float64)) + PRIORITY_EPS
+        self.priority[np.asarray(idx, dtype=np.int64)] = p ** self.priority_exponent
+        self.max_priority = max(self.max_priority, float(p.max()))
 
     def n_step_walk(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """For complete slots idx [B]: (last slot walked int64 [B], discounted reward sum float32 [B],
@@ -271,9 +317,15 @@ class ReplayBuffer:
             land_ok=None if self.land_ok is None else self.land_ok.index_select(0, it).to(dev, non_blocking=True),
         )
 
-    def sample(self, batch_size: int, dtype: torch.dtype | None = None, channels_last: bool = False) -> Batch:
-        """A uniform minibatch of complete transitions (`gather`'s dtype and channels_last)."""
-        return self.gather(self.sample_indices(batch_size), dtype, channels_last)
+    def sample(self, batch_size: int, dtype: torch.dtype | None = None, channels_last: bool = False,
+               correction: float = 1.0) -> Batch:
+        """A minibatch of complete transitions (`gather`'s dtype and channels_last): uniform, or with
+        priority_exponent > 0 prioritized, its `weight` the importance-sampling weights at exponent
+        `correction` (`sample_prioritized`)."""
+        if self.priority is None:
+            return self.gather(self.sample_indices(batch_size), dtype, channels_last)
+        idx, w = self.sample_prioritized(batch_size, correction)
+        return self.gather(idx, dtype, channels_last)._replace(weight=torch.from_numpy(w).to(self.device))
 
     def float_views(self, packed: Sequence, dtype: torch.dtype = torch.float32) -> tuple[torch.Tensor, ...]:
         """`views_to_float` for this buffer's variant: the network's float branch tensors."""
@@ -300,6 +352,8 @@ class ReplayBuffer:
             "added": self.added,
             "rng": json.dumps(self.rng.bit_generator.state),
             **({} if self.land_ok is None else {"land_ok": self.land_ok[:n].clone()}),
+            **({} if self.priority is None else {"priority": torch.from_numpy(self.priority[:n].copy()),
+                                                 "max_priority": self.max_priority}),
         }
 
     def load_state_dict(self, d: dict) -> None:
@@ -319,6 +373,13 @@ class ReplayBuffer:
             if "land_ok" not in d:
                 raise ValueError("replay state has no land_ok (saved without action_mask); this buffer needs it")
             self.land_ok[:n] = d["land_ok"]
+        if self.priority is not None:
+            if "priority" not in d:
+                raise ValueError("replay state has no priorities (saved with uniform sampling); this buffer "
+                                 "samples by priority (priority_exponent > 0)")
+            self.priority[:] = 0.0
+            self.priority[:n] = d["priority"].numpy()
+            self.max_priority = float(d["max_priority"])
         self.pending = d["pending"].numpy().astype(np.int64).copy()
         self.pos, self.size, self.added = int(d["pos"]), n, int(d["added"])
         self.rng.bit_generator.state = json.loads(d["rng"])

@@ -126,7 +126,7 @@ class Trainer:
         self.buffer = ReplayBuffer(cfg.buffer_size, cfg.variant, cfg.num_envs, self.num_uavs, map_size=self.world.size,
                                    g=cfg.global_cell, l=cfg.local_size, seed=_sub_seed(cfg.seed, 2), device=self.device,
                                    energy_scale=self.energy_scale, store_land_ok=cfg.action_mask,
-                                   n_step=cfg.n_step, gamma=cfg.gamma)
+                                   n_step=cfg.n_step, gamma=cfg.gamma, priority_exponent=cfg.priority_exponent)
         self.policy_rng = np.random.default_rng(_sub_seed(cfg.seed, 1))
         self.prefill_target = int(cfg.prefill_fraction * cfg.buffer_size)
 
@@ -253,7 +253,8 @@ class Trainer:
         at the online network's argmax over the available actions of s' (no gradient), the squared
         error on Q(s, a), one Adam step, one soft target update; bf16 under autocast. b: a `Batch`
         with float views (`sample_batch`); gamma: float or [B] (n-step); alpha: advantage learning
-        (`TrainConfig.advantage_learning`, 0: Eq. 26). Returns (loss, mean Q(s, a))."""
+        (`TrainConfig.advantage_learning`, 0: Eq. 26); b.weight: prioritized replay's importance-sampling
+        weights (None: uniform). Returns (loss, mean Q(s, a), TD errors Q(s, a) - y [B]), detached."""
         with autocast(self.device, self.precision):
             with torch.no_grad():
                 q_next_online = mask_unavailable(self.online(b.next_views, b.next_energy).float(), b.next_land_ok)
@@ -263,17 +264,19 @@ class Trainer:
                     q_now_target = mask_unavailable(self.target(b.views, b.energy).float(), b.land_ok)
                     y = advantage_learning_target(y, q_now_target, b.action, alpha)
             q = self.online(b.views, b.energy).float()
-        loss, q_taken = td_loss(q, b.action, y)
+        loss, q_taken = td_loss(q, b.action, y, b.weight)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()
         soft_update_(self.target, self.online, tau)
-        return loss.detach(), q_taken.detach().mean()
+        q_taken = q_taken.detach()
+        return loss.detach(), q_taken.mean(), q_taken - y
 
     def sample_batch(self):
         """A minibatch whose views are the step's float branch tensors (bf16 or float32, in the
         step's memory format), read straight from the buffer's storage."""
-        return self.buffer.sample(self.cfg.batch_size, self.step_dtype, self.cfg.speed.channels_last)
+        return self.buffer.sample(self.cfg.batch_size, self.step_dtype, self.cfg.speed.channels_last,
+                                  correction=self.cfg.priority_correction_at(self.grad_steps))
 
     def gradient_step(self) -> None:
         if self.cfg.lr_final > 0:  # the learning-rate schedule (TrainConfig.lr_at); fused Adam reads it per step
@@ -281,7 +284,9 @@ class Trainer:
                 group["lr"] = self.cfg.lr_at(self.grad_steps)
         b = self.sample_batch()
         alpha = self.cfg.advantage_learning if self.grad_steps >= self.cfg.advantage_learning_start else 0.0
-        loss, q = self._step(b, self.cfg.gamma if b.discount is None else b.discount, self.cfg.tau, alpha)
+        loss, q, td = self._step(b, self.cfg.gamma if b.discount is None else b.discount, self.cfg.tau, alpha)
+        if b.weight is not None:  # prioritized replay: the replayed transitions' new priorities
+            self.buffer.update_priorities(b.index.numpy(), td.float().cpu().numpy())
         self._acc += torch.stack([loss.double(), q.double(), self._one])  # no host sync per step
         if self.averaged is not None:
             self.average_weights()

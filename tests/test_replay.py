@@ -11,13 +11,16 @@ from agents.replay import ReplayBuffer, bytes_per_transition
 from benchmark.env import VectorEnv, observe, world_preset
 
 
-def _collect(variant, steps, capacity, num_envs=3, seed=0, keep=False, world=None):
+def _collect(variant, steps, capacity, num_envs=3, seed=0, keep=False, world=None, priority_exponent=0.0,
+             max_priority=1.0):
     """Random-action transitions into a buffer; optionally keep each slot's raw observation."""
     world = world or world_preset("tight")
     env = VectorEnv(num_envs, world, seed=seed)
     env.reset()
     scale = world_energy_scale(world)  # the divisor of energies in observations (450)
-    buf = ReplayBuffer(capacity, variant, num_envs, world.max_uavs, seed=seed, energy_scale=scale)
+    buf = ReplayBuffer(capacity, variant, num_envs, world.max_uavs, seed=seed, energy_scale=scale,
+                       priority_exponent=priority_exponent)
+    buf.max_priority = max_priority
     rng = np.random.default_rng(seed)
     raw = {}
     for _ in range(steps):
@@ -180,3 +183,53 @@ def test_one_step_gather_has_no_discount_and_n_step_must_be_positive():
     assert b.discount is None and b.reward.tolist() == [1.0, 2.0] and b.next_index.tolist() == [1, 2]
     with pytest.raises(ValueError, match="n_step"):
         ReplayBuffer(64, "none", 1, 1, map_size=8, n_step=0)
+
+
+def test_prioritized_sampling_is_proportional_with_hand_computed_weights():
+    """priority_exponent alpha: P(i) = p_i^alpha / sum p^alpha over complete slots, p = |TD error| + eps,
+    new transitions at the largest p so far; weights (N P(i))^-w / max over the batch."""
+    from agents.replay import PRIORITY_EPS
+
+    buf, _ = _collect("none", steps=6, capacity=200)
+    pri = ReplayBuffer(200, "none", 3, 6, seed=0, energy_scale=buf.energy_scale, priority_exponent=0.5)
+    pri.load_state_dict({**buf.state_dict(), "priority": torch.ones(len(buf), dtype=torch.float64),
+                         "max_priority": 1.0})
+    complete = np.flatnonzero(pri.next.numpy()[: len(pri)] >= 0)
+    pending = np.flatnonzero(pri.next.numpy()[: len(pri)] < 0)
+    assert len(complete) > 4 and len(pending) > 0
+    a, b = complete[0], complete[1]
+    pri.update_priorities(np.array([a, b]), np.array([3.0 - PRIORITY_EPS, -(8.0 - PRIORITY_EPS)]))
+    assert pri.priority[a] == pytest.approx(3.0 ** 0.5) and pri.priority[b] == pytest.approx(8.0 ** 0.5)
+    assert pri.max_priority == pytest.approx(8.0)
+    total = len(complete) - 2 + 3.0 ** 0.5 + 8.0 ** 0.5  # every other complete slot still at p = 1
+    idx, w = pri.sample_prioritized(40_000, correction=0.5)
+    assert not np.isin(idx, pending).any()
+    freq = np.bincount(idx, minlength=len(pri)) / len(idx)
+    assert freq[b] == pytest.approx(8.0 ** 0.5 / total, rel=0.05)
+    assert freq[a] == pytest.approx(3.0 ** 0.5 / total, rel=0.05)
+    n = len(complete)
+    expect = (n * pri.priority[idx] / total) ** -0.5
+    np.testing.assert_allclose(w, expect / expect.max(), rtol=1e-5)
+    assert w[idx == b].max() < w[idx == a].max() < 1.0 + 1e-6  # the likeliest slot weighs least
+    batch = pri.sample(16, correction=1.0)
+    assert batch.weight.shape == (16,) and batch.weight.dtype == torch.float32
+    assert buf.sample(16).weight is None  # uniform sampling carries no weights
+
+
+def test_prioritized_state_dict_restores_priorities_and_new_slots_take_the_largest():
+    buf, _ = _collect("none", steps=8, capacity=300)
+    a, _ = _collect("none", steps=8, capacity=300, seed=0, priority_exponent=0.6, max_priority=4.0)
+    assert np.allclose(a.priority[: len(a)], 4.0 ** 0.6) and not a.priority[len(a):].any()
+    idx, _ = a.sample_prioritized(32, correction=0.4)
+    a.update_priorities(idx, np.linspace(0.0, 3.0, 32))  # below the largest (4): it stays
+    b = ReplayBuffer(300, "none", 3, 6, seed=7, energy_scale=buf.energy_scale, priority_exponent=0.6)
+    b.load_state_dict(a.state_dict())
+    assert np.array_equal(a.priority, b.priority) and a.max_priority == b.max_priority == 4.0
+    ia, wa = a.sample_prioritized(64, correction=0.7)
+    ib, wb = b.sample_prioritized(64, correction=0.7)
+    assert np.array_equal(ia, ib) and np.array_equal(wa, wb)
+    with pytest.raises(ValueError, match="no priorities"):
+        b.load_state_dict(buf.state_dict())
+    with pytest.raises(ValueError, match="priority_exponent"):
+        ReplayBuffer(300, "none", 3, 6, priority_exponent=-1)
+    assert a.bytes_per_transition == buf.bytes_per_transition + 8

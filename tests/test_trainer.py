@@ -128,7 +128,7 @@ def _reference_gradient_step(t, b):
                 q_now_target = mask_unavailable(t.target(s, b.energy).float(), b.land_ok)
                 y = advantage_learning_target(y, q_now_target, b.action, cfg.advantage_learning)
         q = t.online(s, b.energy).float()
-    loss, _ = td_loss(q, b.action, y)
+    loss, _ = td_loss(q, b.action, y, b.weight)
     t.optimizer.zero_grad(set_to_none=True)
     loss.backward()
     t.optimizer.step()
@@ -136,11 +136,12 @@ def _reference_gradient_step(t, b):
     return loss.detach()
 
 
-@pytest.mark.parametrize("precision,channels_last,fused_update,n_step,alpha", [
-    ("bf16", True, True, 1, 0.0), ("bf16", False, True, 1, 0.0), ("bf16", True, False, 1, 0.0),
-    ("bf16", False, False, 1, 0.0), ("fp32", True, False, 1, 0.0), ("fp32", False, False, 3, 0.0),
-    ("bf16", True, True, 1, 0.9), ("fp32", True, False, 3, 0.9)])
-def test_gradient_step_is_the_reference_ddqn_step(precision, channels_last, fused_update, n_step, alpha):
+@pytest.mark.parametrize("precision,channels_last,fused_update,n_step,alpha,priority", [
+    ("bf16", True, True, 1, 0.0, 0.0), ("bf16", False, True, 1, 0.0, 0.0), ("bf16", True, False, 1, 0.0, 0.0),
+    ("bf16", False, False, 1, 0.0, 0.0), ("fp32", True, False, 1, 0.0, 0.0), ("fp32", False, False, 3, 0.0, 0.0),
+    ("bf16", True, True, 1, 0.9, 0.0), ("fp32", True, False, 3, 0.9, 0.0), ("bf16", True, True, 1, 0.0, 0.6),
+    ("fp32", True, False, 1, 0.0, 0.6)])
+def test_gradient_step_is_the_reference_ddqn_step(precision, channels_last, fused_update, n_step, alpha, priority):
     """The trainer's step (weights cast once or kept as bf16 copies by the fused update, oneDNN's
     fused forwards of both networks on s', Adam + soft update + casts in one pass) ends with the
     parameters and optimizer state of the plain autocast step on the modules: bit for bit in bf16,
@@ -152,7 +153,7 @@ def test_gradient_step_is_the_reference_ddqn_step(precision, channels_last, fuse
         pytest.skip(f"no fused update here: {fu.unavailable_reason()}")
     cfg = make_config("smoke", world="tight", precision=precision, channels_last=channels_last,
                       fused_adam=True, fused_update=fused_update, buffer_size=400, batch_size=16, n_step=n_step,
-                      advantage_learning=alpha)
+                      advantage_learning=alpha, priority_exponent=priority)
     fast, ref = Trainer(cfg, None, progress=False), Trainer(cfg, None, progress=False)
     assert (fast.fast is not None and fast.fast.update is not None) == fused_update
     for t in (fast, ref):
@@ -160,9 +161,9 @@ def test_gradient_step_is_the_reference_ddqn_step(precision, channels_last, fuse
             t.collect_step(random_actions=True)
     for _ in range(4):
         b = fast.sample_batch()  # float views, read straight from the buffer (agents.fast.unpack)
-        assert (b.discount is None) == (n_step == 1)
-        loss_fast, _ = fast._step(b, cfg.gamma if b.discount is None else b.discount, cfg.tau, alpha)
-        loss_ref = _reference_gradient_step(ref, ref.buffer.gather(b.index))
+        assert (b.discount is None) == (n_step == 1) and (b.weight is None) == (priority == 0)
+        loss_fast, *_ = fast._step(b, cfg.gamma if b.discount is None else b.discount, cfg.tau, alpha)
+        loss_ref = _reference_gradient_step(ref, ref.buffer.gather(b.index)._replace(weight=b.weight))
         assert math.isclose(float(loss_fast), float(loss_ref), rel_tol=1e-5)
     for net in ("online", "target"):
         for (name, p), q in zip(getattr(fast, net).named_parameters(), getattr(ref, net).parameters()):
@@ -839,3 +840,35 @@ def test_in_training_evaluation_runs_each_action_selection_on_the_validation_str
     assert list(rows[0]) == list(EVAL_COLUMNS) and [r["action_selection"] for r in rows] == ["greedy", "greedy"]
     with pytest.raises(ValueError, match="eval_action_selections"):
         make_config("smoke", eval_action_selections=("argmax",))
+
+
+def test_prioritized_replay_run_resumes_bit_for_bit(tmp_path, monkeypatch):
+    """With prioritized replay (priority_exponent > 0) a run stopped after its first checkpoint and
+    resumed ends with the uninterrupted run's networks and priorities: they travel with the replay."""
+    from agents.checkpoint import load_checkpoint
+    from agents.run import resume, train
+    from agents.trainer import Trainer
+
+    cfg = make_config("smoke", world="tight", total_gradient_steps=200, priority_exponent=0.6,
+                      priority_correction=0.4, eval_episodes=0)
+    train(cfg, tmp_path / "ref", progress=False)
+    real = Trainer.gradient_step
+
+    def stop_at_150(self):
+        if self.grad_steps == 150:
+            raise KeyboardInterrupt
+        real(self)
+
+    monkeypatch.setattr(Trainer, "gradient_step", stop_at_150)
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg, tmp_path / "stopped", progress=False)
+    monkeypatch.setattr(Trainer, "gradient_step", real)
+    resume(tmp_path / "stopped", progress=False)
+    name = "ckpt_000000200.pt"
+    a, b = (load_checkpoint(tmp_path / r / "checkpoints" / name) for r in ("ref", "stopped"))
+    for net in ("online", "target"):
+        for k in a[net]:
+            assert torch.equal(a[net][k], b[net][k]), (net, k)
+    ra, rb = (torch.load(tmp_path / r / "checkpoints" / a["replay_file"], weights_only=True) for r in ("ref", "stopped"))
+    pa, pb = ra["body"]["buffer"]["priority"], rb["body"]["buffer"]["priority"]
+    assert torch.equal(pa, pb) and len(set(pa.tolist())) > 10  # priorities moved off the initial one

@@ -23,7 +23,7 @@ __all__ = ["FastStep", "fast_step"]
 
 
 class FastStep:
-    """Callable (batch, gamma, tau, alpha) -> (loss, mean Q(s, a)), both detached 0-d tensors.
+    """Callable (batch, gamma, tau, alpha) -> (loss, mean Q(s, a), TD errors Q(s, a) - y [B]), detached.
 
     batch: an `agents.replay.Batch` with float views in `dtype`; gamma: float or [B] (n-step discounts);
     alpha: advantage learning (`TrainConfig.advantage_learning`, 0: Eq. 26).
@@ -59,7 +59,7 @@ class FastStep:
                 q_now_target = q_with_params(self.online, target, b.views, b.energy).float()
                 y = advantage_learning_target(y, mask_unavailable(q_now_target, b.land_ok), b.action, alpha)
         q = q_with_params(self.online, online, b.views, b.energy).float()
-        loss, q_taken = td_loss(q, b.action, y)
+        loss, q_taken = td_loss(q, b.action, y, b.weight)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if self.update is not None:
@@ -67,7 +67,8 @@ class FastStep:
         else:
             self.optimizer.step()
             soft_update_(self.target, self.online, tau)
-        return loss.detach(), q_taken.detach().mean()
+        q_taken = q_taken.detach()
+        return loss.detach(), q_taken.mean(), q_taken - y
 
 
 def fast_step(online, target, optimizer, *, precision: str, device: torch.device, compile: bool,
