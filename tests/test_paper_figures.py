@@ -121,7 +121,7 @@ def test_registry_matches_the_paper():
         assert {"frontier", "random"} <= {e.policy for e in exp.entries}, exp.name
         assert exp.uavs == UAVS
     # fig3 compares the headline's seed-0 agent (cpu_anneal) with return-on-half-energy around it, and
-    # fig4's shortest path is that agent; fig5's [1,1] reuses table2's RTN-Explorer (the `cpu` preset)
+    # fig4's shortest path and fig5's [1,1] (and its transfer entries) are that agent
     assert reg["fig3"].entry("rtn").checkpoint == ANNEAL_RTN == reg["headline"].entry("s0").checkpoint
     her = reg["fig3"].entry("half_energy_return")
     assert her.policy == "half_energy_return" and her.inner == "rtn" and her.checkpoint == ANNEAL_RTN
@@ -134,13 +134,19 @@ def test_registry_matches_the_paper():
             f"results/checkpoints/fig4/{p}")
     assert {e.penalty for e in reg["fig4"].entries if e.policy == "rtn"} == {"shortest_path", "constant", "euclidean",
                                                                              "manhattan"}
-    assert reg["fig5"].entry("d1_1").checkpoint == RTN
+    assert reg["fig5"].entry("d1_1").checkpoint == ANNEAL_RTN
+    # fig5's agents trained at the other difficulties: their `cpu` agents continued with cpu_anneal's last steps
+    for d in ("d1_2", "d2_1", "d2_2"):
+        e = reg["fig5"].entry(d)
+        assert (e.checkpoint, e.train_target, e.train["preset"], e.train["continue_from"]) == (
+            f"results/checkpoints/cpu_anneal/fig5/{d}/agent.pt", "train-fig5-anneal", "cpu_anneal",
+            f"results/checkpoints/fig5/{d}")
     trained = [e for e in reg["fig5"].entries if e.policy == "rtn" and not e.is_transfer and e.action_selection == "greedy"]
     assert sorted(e.difficulty for e in trained) == [(1, 1), (1, 2), (2, 1), (2, 2)]
     # ours beside Fig. 5: the [1,1] agent evaluated at the three other difficulties
     transfer = [e for e in reg["fig5"].entries if e.is_transfer and e.action_selection == "greedy"]
     assert sorted(e.difficulty for e in transfer) == [(1, 2), (2, 1), (2, 2)]
-    assert all(e.checkpoint == RTN and e.training_difficulty == (1, 1) and not e.train for e in transfer)
+    assert all(e.checkpoint == ANNEAL_RTN and e.training_difficulty == (1, 1) and not e.train for e in transfer)
     # every claim names an existing reported.csv row
     reported = pd.read_csv(REPO / "results" / "paper" / "reported.csv", dtype=str)
     for exp in reg.values():
