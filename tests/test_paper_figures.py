@@ -126,21 +126,16 @@ def test_registry_matches_the_paper():
     her = reg["fig3"].entry("half_energy_return")
     assert her.policy == "half_energy_return" and her.inner == "rtn" and her.checkpoint == ANNEAL_RTN
     assert reg["fig4"].entry("shortest_path").checkpoint == ANNEAL_RTN
-    # fig4's other penalties: their `cpu` agents continued with cpu_anneal's last steps
-    for p in ("constant", "euclidean", "manhattan"):
-        e = reg["fig4"].entry(p)
-        assert (e.checkpoint, e.train_target, e.train["preset"], e.train["continue_from"]) == (
-            f"results/checkpoints/cpu_anneal/fig4/{p}/agent.pt", "train-fig4-anneal", "cpu_anneal",
-            f"results/checkpoints/fig4/{p}")
+    assert reg["fig5"].entry("d1_1").checkpoint == ANNEAL_RTN
+    # fig4's other penalties and fig5's other difficulties: their `cpu` agents continued with cpu_anneal's last steps
+    for exp, names in (("fig4", ("constant", "euclidean", "manhattan")), ("fig5", ("d1_2", "d2_1", "d2_2"))):
+        for name in names:
+            e = reg[exp].entry(name)
+            assert (e.checkpoint, e.train_target, e.train["preset"], e.train["continue_from"]) == (
+                f"results/checkpoints/cpu_anneal/{exp}/{name}/agent.pt", f"train-{exp}-anneal", "cpu_anneal",
+                f"results/checkpoints/{exp}/{name}")
     assert {e.penalty for e in reg["fig4"].entries if e.policy == "rtn"} == {"shortest_path", "constant", "euclidean",
                                                                              "manhattan"}
-    assert reg["fig5"].entry("d1_1").checkpoint == ANNEAL_RTN
-    # fig5's agents trained at the other difficulties: their `cpu` agents continued with cpu_anneal's last steps
-    for d in ("d1_2", "d2_1", "d2_2"):
-        e = reg["fig5"].entry(d)
-        assert (e.checkpoint, e.train_target, e.train["preset"], e.train["continue_from"]) == (
-            f"results/checkpoints/cpu_anneal/fig5/{d}/agent.pt", "train-fig5-anneal", "cpu_anneal",
-            f"results/checkpoints/fig5/{d}")
     trained = [e for e in reg["fig5"].entries if e.policy == "rtn" and not e.is_transfer and e.action_selection == "greedy"]
     assert sorted(e.difficulty for e in trained) == [(1, 1), (1, 2), (2, 1), (2, 2)]
     # ours beside Fig. 5: the [1,1] agent evaluated at the three other difficulties
