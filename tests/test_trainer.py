@@ -243,6 +243,16 @@ def test_temperature_schedule_falls_geometrically_between_its_steps():
         replace(c, temperature_final=-1.0)
 
 
+def test_priority_correction_rises_linearly_to_one_at_the_end():
+    """Prioritized replay's importance-sampling exponent: 0.4 at priority_start (and before it), 0.7
+    halfway to total_gradient_steps, 1 at and after the end; values outside [0, 1] refused."""
+    c = replace(PRESETS["paper"], total_gradient_steps=220_000, priority_exponent=0.6, priority_start=200_000)
+    for t, want in ((0, 0.4), (200_000, 0.4), (210_000, 0.7), (220_000, 1.0), (10**6, 1.0)):
+        assert c.priority_correction_at(t) == pytest.approx(want, rel=1e-12), t
+    with pytest.raises(ValueError, match="priority_correction"):
+        replace(c, priority_correction=1.5)
+
+
 def test_learning_rate_schedule_falls_geometrically_and_reaches_adam():
     """lr(t): constant by default; 1e-4 -> 1e-6 over steps 10..30 gives 1e-4 up to 10, 1e-5 halfway (20),
     1e-6 from 30 on; the trainer's Adam takes lr(t) before gradient step t; negative values and a
