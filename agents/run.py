@@ -190,7 +190,9 @@ def continuation_config(published_dir: str | Path, recipe: TrainConfig | None = 
                         seed: int | None = None) -> TrainConfig:
     """The config of a run that continues the published run in `published_dir` (as `continued_config`):
     its own recipe, or another preset's `recipe` (e.g. `cpu_anneal`'s schedules on a `cpu` agent), then
-    `overrides`; the published run's problem and network (`CONTINUE_FIXED`) and its seed (or `seed`)."""
+    `overrides`; the published run's problem and network (`CONTINUE_FIXED`), its action set (`action_mask`,
+    unless `overrides` change it: a recipe's default must not turn an unmasked agent into a masked one) and
+    its seed (or `seed`)."""
     src, _ = _published_config(published_dir)
     refused = sorted(set(overrides or {}) & set(CONTINUE_FIXED))
     if refused:
@@ -198,7 +200,7 @@ def continuation_config(published_dir: str | Path, recipe: TrainConfig | None = 
                          f"(fixed: {', '.join(CONTINUE_FIXED)})")
     cfg = src if recipe is None else with_overrides(
         recipe, variant=src.variant, episode=src.episode, global_cell=src.global_cell, local_size=src.local_size,
-        own_cell_mark=src.own_cell_mark, seed=src.seed)
+        own_cell_mark=src.own_cell_mark, action_mask=src.action_mask, seed=src.seed)
     changes = {**(overrides or {}), **({} if seed is None else {"seed": seed})}
     return continued_config(published_dir, with_overrides(cfg, **changes))
 

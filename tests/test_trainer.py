@@ -675,6 +675,20 @@ def test_continue_from_a_published_run_continues_its_counters_and_record(runs, t
         assert res.returncode == 2 and needle in res.stderr, (args, res.stderr)
 
 
+def test_continuation_with_another_preset_keeps_the_published_action_set(monkeypatch):
+    """Another preset's recipe on a published agent keeps that agent's action set: `cpu_anneal` (Eq. 5's
+    mask on) continuing the unmasked Table 2 agent stays unmasked, unless an override asks otherwise."""
+    import agents.run as run
+
+    unmasked = with_overrides(PRESETS["cpu"], action_mask=False)
+    monkeypatch.setattr(run, "_published_config", lambda published_dir: (unmasked, {}))
+    assert PRESETS["cpu_anneal"].action_mask is True
+    assert run.continuation_config("pub", PRESETS["cpu_anneal"]).action_mask is False
+    assert run.continuation_config("pub", PRESETS["cpu_anneal"], overrides={"action_mask": True}).action_mask is True
+    kept = run.continuation_config("pub", PRESETS["cpu_anneal"])
+    assert kept.temperature_final == PRESETS["cpu_anneal"].temperature_final   # the recipe is the preset's
+
+
 def test_continue_from_with_another_preset_resumes_if_started(runs, tmp_path):
     """`--preset P --continue-from PUBLISHED_DIR --resume-if-started`: the published run's problem and
     network with P's recipe (how `cpu_anneal`'s last steps continue a `cpu` agent), the seed given;
