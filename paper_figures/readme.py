@@ -69,9 +69,17 @@ def _values(df: pd.DataFrame, entry: str, metric: str, column: str = "value") ->
     return {int(r.uavs): float(getattr(r, column)) for r in part.itertuples()}
 
 
+def _preset(df: pd.DataFrame, entry: str) -> str:
+    """The entry's training preset as `name`, or "" where the summary does not say."""
+    presets = df.loc[df.entry == entry, "preset"].dropna() if "preset" in df else ()
+    return f"`{presets.iloc[0]}`" if len(presets) else ""
+
+
 def _steps(df: pd.DataFrame, entry: str) -> str:
+    """The entry's preset and gradient steps, e.g. "`cpu_anneal`, 220k steps"."""
     steps = df.loc[df.entry == entry, "gradient_steps"].dropna()
-    return f"{int(steps.iloc[0]) // 1000}k steps" if len(steps) else ""
+    return ", ".join(p for p in (_preset(df, entry), f"{int(steps.iloc[0]) // 1000}k steps" if len(steps) else "")
+                     if p)
 
 
 def table2_region(results: str | Path = "results") -> str:
@@ -96,9 +104,10 @@ def table2_region(results: str | Path = "results") -> str:
                                             for n in UAVS) + " |"
 
     lines = ["| UAVs | " + " | ".join(map(str, UAVS)) + " |", "|---" * (len(UAVS) + 1) + "|"]
+    rtn = " ".join(p for p in ("RTN-Explorer", f"({_preset(df, RTN)})" if _preset(df, RTN) else "") if p)
     for metric, word in (("exploration_rate", "exploration"), ("return_rate", "return")):
-        lines.append(ci_row(f"RTN-Explorer {word}, greedy", RTN, metric))
-        lines.append(ci_row(f"RTN-Explorer {word}, Eq. 28 (β = 0.1)", f"{RTN}@softmax0.1", metric))
+        lines.append(ci_row(f"{rtn} {word}, greedy", RTN, metric))
+        lines.append(ci_row(f"{rtn} {word}, Eq. 28 (β = 0.1)", f"{RTN}@softmax0.1", metric))
         lines.append(paper_row(f"RTN-Explorer {word}, paper", RTN, metric))
     for entry, label in TABLE2_ROWS:
         if not (df.entry == entry).any():

@@ -36,6 +36,16 @@ def test_table2_region_from_a_hand_built_summary(tmp_path):
     assert "| RTN-Explorer return, paper | 93.25 | 93.25 | 93.25 | 93.25 | 93.25 |" in lines
     assert lines[-1] == "| `frontier` baseline: exploration / return" + " | 100.00 / 99.50" * 5 + " |"
     assert not any("none" in line for line in lines)  # entries the summary lacks get no row
+    # where the summary names the training presets, the rows do
+    with_preset = pd.DataFrame(rows + [_row("none", "rtn", m, n, 50.0, steps=220000)
+                                       for m in ("exploration_rate", "return_rate") for n in (2, 3, 4, 5, 6)])
+    with_preset["preset"] = ["cpu_anneal" if e == "none" else "cpu" if e != "frontier" else "baseline"
+                             for e in with_preset.entry]
+    with_preset.to_csv(tmp_path / "table2" / "summary.csv", index=False)
+    named = table2_region(tmp_path).splitlines()
+    assert named[2].startswith("| RTN-Explorer (`cpu`) exploration, greedy | 92.00 [89.00, 93.00] |")
+    assert "| `none` (`cpu_anneal`, 220k steps), greedy: exploration / return" + " | 50.00 / 50.00" * 5 + " |" in named
+    pd.DataFrame(rows).to_csv(tmp_path / "table2" / "summary.csv", index=False)
     readme = tmp_path / "README.md"
     readme.write_text("a\n<!-- table2:begin -->\nold\n<!-- table2:end -->\nb\n")
     assert update_region(readme, "table2", text, check=True)[1] is False
