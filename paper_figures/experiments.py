@@ -662,15 +662,17 @@ def _to_evaluate(experiment: Experiment, chosen, results, *, reuse: bool, seed: 
 
 def _shard(entry: Entry, results: str, world: str, seed: int, episodes: int, counts: tuple, device: str,
            batch_size: int, threads):
-    """Some UAV counts of one entry, in a worker process: (per-episode rows, policy facts)."""
+    """Some UAV counts of one entry, in a worker process: (per-episode rows, policy facts, wall s)."""
+    t0 = time.perf_counter()
     df = evaluate_entry(entry, results, world=world, seed=seed, episodes=episodes, uavs=counts, device=device,
                         batch_size=batch_size, progress=False, threads=threads)
-    return df, df.attrs.get("policy_info", {})
+    return df, df.attrs.get("policy_info", {}), time.perf_counter() - t0
 
 
 def _evaluate_in_workers(experiment: Experiment, todo, results, *, seed: int, episodes: int, uavs, device: str,
                          batch_size: int, threads, jobs: int) -> dict:
-    """{entry name: its per-episode table (UAV counts in order), or the exception it raised}."""
+    """{entry name: its per-episode table (UAV counts in order; attrs["worker_s"]: the seconds its tasks
+    took in the workers, summed), or the exception it raised}."""
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
@@ -701,8 +703,9 @@ def _evaluate_in_workers(experiment: Experiment, todo, results, *, seed: int, ep
         if e.name in out:
             continue
         pieces = sorted(parts[e.name].items())  # by UAV counts, as a sequential evaluation writes them
-        df = pd.concat([df for _, (df, _) in pieces], ignore_index=True)
+        df = pd.concat([df for _, (df, _, _) in pieces], ignore_index=True)
         df.attrs["policy_info"] = pieces[0][1][1]
+        df.attrs["worker_s"] = sum(seconds for _, (_, _, seconds) in pieces)
         out[e.name] = df
     return out
 
@@ -777,7 +780,10 @@ def run_stage1(experiment: Experiment, results=DEFAULT_RESULTS, *, episodes: int
                 df = ready.pop(entry.name, None)
                 if isinstance(df, Exception):
                     raise df
-                if df is None:
+                how = "evaluated"
+                if df is not None:  # by the worker processes: the time is theirs, summed over its tasks
+                    how = f"evaluated in {df.attrs.get('worker_s', 0.0):.1f} s of worker time"
+                else:
                     df = evaluate_entry(entry, results, world=experiment.world, seed=seed, episodes=episodes,
                                         uavs=uavs, record=record, device=device, batch_size=batch_size,
                                         progress=progress, threads=threads)
@@ -789,7 +795,6 @@ def run_stage1(experiment: Experiment, results=DEFAULT_RESULTS, *, episodes: int
                 continue
             atomic_write_text(csv_path, df.to_csv(index=False))
             _MADE[_made_key(results, key)] = csv_path
-            how = "evaluated"
             report["evaluated"].append(entry.name)
         wall = time.perf_counter() - t0
         report["seconds"][entry.name] = wall

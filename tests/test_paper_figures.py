@@ -587,15 +587,22 @@ def test_thresholds_guard_greedy_entries_unless_asked(tmp_path):
     assert "global_local+centering@softmax0.1" in set(pd.read_csv(results / "thresholds.csv").entry)
 
 
-def test_stage1_in_worker_processes_writes_the_same_tables(tmp_path):
-    """--jobs 2 (entries x UAV counts in worker processes) gives byte-identical per-episode tables."""
+def test_stage1_in_worker_processes_writes_the_same_tables(tmp_path, capsys):
+    """--jobs 2 (entries x UAV counts in worker processes) gives byte-identical per-episode tables, and
+    the log gives each entry's time in the workers (not the ~0 s of writing it out)."""
+    import re
+
     tables = {}
     for jobs in (1, 2):
         results = tmp_path / f"r{jobs}"
+        capsys.readouterr()
         assert main(["evaluate", "table2", "--episodes", "3", "--uavs", "2", "3", "--jobs", str(jobs),
                      "--results", str(results)]) == 0
         tables[jobs] = {p.name: p.read_bytes() for p in (results / "table2" / "episodes").glob("*.csv")}
     assert tables[1] == tables[2] and set(tables[1]) == {"frontier.csv", "random.csv"}
+    log = capsys.readouterr()
+    seconds = re.findall(r"\] frontier: evaluated in ([0-9.]+) s of worker time", log.out + log.err)
+    assert len(seconds) == 1 and float(seconds[0]) > 0, log
     assert main(["evaluate", "table2", "--jobs", "0", "--results", str(tmp_path / "x")]) == 2
 
 
