@@ -23,8 +23,8 @@ from paper_figures.experiments import REPO, RegistryError, file_sha256, load_reg
 from paper_figures.thresholds import Z, wilson_lower
 
 UAVS = (2, 3, 4, 5, 6)
-RTN = "results/checkpoints/table2/global_local+centering/agent.pt"
 ANNEAL_RTN = "results/checkpoints/cpu_anneal/s0/agent.pt"
+RTN = ANNEAL_RTN  # Table 2's RTN-Explorer: the headline's seed-0 agent
 
 
 def synthetic(policy, *, explore, ret, n=20, uavs=UAVS, variant="", penalty="shortest_path", difficulty="1,1",
@@ -123,12 +123,15 @@ def test_registry_matches_the_paper():
     # fig3 compares the headline's seed-0 agent (cpu_anneal) with return-on-half-energy around it, and
     # fig4's shortest path and fig5's [1,1] (and its transfer entries) are that agent
     assert reg["fig3"].entry("rtn").checkpoint == ANNEAL_RTN == reg["headline"].entry("s0").checkpoint
+    assert t2.entry("global_local+centering").checkpoint == ANNEAL_RTN
     her = reg["fig3"].entry("half_energy_return")
     assert her.policy == "half_energy_return" and her.inner == "rtn" and her.checkpoint == ANNEAL_RTN
     assert reg["fig4"].entry("shortest_path").checkpoint == ANNEAL_RTN
     assert reg["fig5"].entry("d1_1").checkpoint == ANNEAL_RTN
-    # fig4's other penalties and fig5's other difficulties: their `cpu` agents continued with cpu_anneal's last steps
-    for exp, names in (("fig4", ("constant", "euclidean", "manhattan")), ("fig5", ("d1_2", "d2_1", "d2_2"))):
+    # Table 2's other ablations (but `centering`, whose budget is matched by wall-clock), fig4's other
+    # penalties and fig5's other difficulties: their `cpu` agents continued with cpu_anneal's last steps
+    for exp, names in (("table2", ("none", "global_local")),
+                       ("fig4", ("constant", "euclidean", "manhattan")), ("fig5", ("d1_2", "d2_1", "d2_2"))):
         for name in names:
             e = reg[exp].entry(name)
             assert (e.checkpoint, e.train_target, e.train["preset"], e.train["continue_from"]) == (
@@ -187,8 +190,8 @@ def test_stage2_numbers_markdown_and_missing(tmp_path):
     assert f"{v2:.2f} [{ex.loc[2, 'ci_lo']:.2f}, {ex.loc[2, 'ci_hi']:.2f}]" in md
     assert "92.85" in md and "93.10" in md and "86.25" in md  # the paper's values, trained or not
     assert f"{v2 - 92.85:+.2f}" in md  # the difference in points
-    assert "**not trained yet**: no checkpoint at `results/checkpoints/table2/none/agent.pt`; train it with " \
-           "`make train-table2`" in md
+    assert "**not trained yet**: no checkpoint at `results/checkpoints/cpu_anneal/table2/none/agent.pt`; train it " \
+           "with `make train-table2-anneal`" in md
     assert "preset `cpu`, budget 250,000 gradient steps" in md
     assert "wall-clock, not by gradient steps" in md  # the centering entry's note, trained or not
     assert "Frontier (baseline)" in md and "Random (baseline)" in md and "baseline (no training)" in md
