@@ -78,8 +78,8 @@ def _preset(df: pd.DataFrame, entry: str) -> str:
 def _steps(df: pd.DataFrame, entry: str) -> str:
     """The entry's preset and gradient steps, e.g. "`cpu_anneal`, 220k steps"."""
     steps = df.loc[df.entry == entry, "gradient_steps"].dropna()
-    return ", ".join(p for p in (_preset(df, entry), f"{int(steps.iloc[0]) // 1000}k steps" if len(steps) else "")
-                     if p)
+    parts = [_preset(df, entry)] + ([f"{int(steps.iloc[0]) // 1000}k steps"] if len(steps) else [])
+    return ", ".join(p for p in parts if p)
 
 
 def table2_region(results: str | Path = "results") -> str:
@@ -104,7 +104,8 @@ def table2_region(results: str | Path = "results") -> str:
                                             for n in UAVS) + " |"
 
     lines = ["| UAVs | " + " | ".join(map(str, UAVS)) + " |", "|---" * (len(UAVS) + 1) + "|"]
-    rtn = " ".join(p for p in ("RTN-Explorer", f"({_preset(df, RTN)})" if _preset(df, RTN) else "") if p)
+    preset = _preset(df, RTN)
+    rtn = f"RTN-Explorer ({preset})" if preset else "RTN-Explorer"
     for metric, word in (("exploration_rate", "exploration"), ("return_rate", "return")):
         lines.append(ci_row(f"{rtn} {word}, greedy", RTN, metric))
         lines.append(ci_row(f"{rtn} {word}, Eq. 28 (β = 0.1)", f"{RTN}@softmax0.1", metric))
