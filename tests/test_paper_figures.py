@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from agents.config import config_from_dict
 from benchmark.evaluate import COLUMNS
 from benchmark.stats import bootstrap_mean_ci, wilson_ci
 from paper_figures.__main__ import main
@@ -112,7 +113,10 @@ def test_registry_matches_the_paper():
            and e.action_selection == "greedy"]
     assert [e.variant for e in rtn] == ["none", "global_local", "centering", "global_local+centering"]
     ours = [e for e in t2.entries if e.policy == "rtn" and not e.paper and e.action_selection == "greedy"]
-    assert [(e.name, e.train["set"]) for e in ours] == [("no_action_mask", ["action_mask=false"])]
+    assert [e.name for e in ours] == ["no_action_mask"]
+    # continued with its own action set (agents.run.continuation_config keeps the published action_mask)
+    unmasked = json.loads((REPO / ours[0].train["continue_from"] / "run.json").read_text())["train"]
+    assert config_from_dict(unmasked).action_mask is False  # a config older than the field reads as off
     # the centering-only network's budget is matched by wall-clock (~8.5x the cost per step, bench), and says so
     centering = t2.entry("centering")
     assert centering.train["set"][0] == "total_gradient_steps=20000" and "wall-clock" in centering.note
@@ -130,7 +134,7 @@ def test_registry_matches_the_paper():
     assert reg["fig5"].entry("d1_1").checkpoint == ANNEAL_RTN
     # Table 2's other ablations (but `centering`, whose budget is matched by wall-clock), fig4's other
     # penalties and fig5's other difficulties: their `cpu` agents continued with cpu_anneal's last steps
-    for exp, names in (("table2", ("none", "global_local")),
+    for exp, names in (("table2", ("none", "global_local", "no_action_mask")),
                        ("fig4", ("constant", "euclidean", "manhattan")), ("fig5", ("d1_2", "d2_1", "d2_2"))):
         for name in names:
             e = reg[exp].entry(name)
@@ -373,7 +377,7 @@ def test_thresholds_are_never_zero(tmp_path, capsys):
     """A cell whose rule gives 0 (an agent that never returns) gets no row: it could not fail."""
     results = tmp_path / "results"
     table2_inputs(results)
-    sha = fake_checkpoint(results, "results/checkpoints/table2/no_action_mask/agent.pt")
+    sha = fake_checkpoint(results, load_registry()["table2"].entry("no_action_mask").checkpoint)
     write_episodes(results, "table2", "no_action_mask",
                    synthetic("rtn", explore=0.95, ret=0.0, variant="global_local+centering", sha=sha, rng_seed=4))
     assert main(["report", "table2", "--results", str(results), "--no-figures"]) == 0
