@@ -753,7 +753,7 @@ def run_stage1(experiment: Experiment, results=DEFAULT_RESULTS, *, episodes: int
             continue
         key = evaluation_key(entry, results, world=experiment.world, seed=seed, episodes=episodes, uavs=uavs)
         t0 = time.perf_counter()
-        source = None
+        source, in_workers = None, False
         if reuse and not record and csv_path.is_file() and _same_key(meta_file, key):
             report["reused"].append(entry.name)
             report["seconds"][entry.name] = 0.0
@@ -780,8 +780,8 @@ def run_stage1(experiment: Experiment, results=DEFAULT_RESULTS, *, episodes: int
                 df = ready.pop(entry.name, None)
                 if isinstance(df, Exception):
                     raise df
-                how = "evaluated"
-                if df is not None:  # by the worker processes: the time is theirs, summed over its tasks
+                how, in_workers = "evaluated", df is not None
+                if in_workers:  # by the worker processes: the time is theirs, summed over its tasks
                     how = f"evaluated in {df.attrs.get('worker_s', 0.0):.1f} s of worker time"
                 else:
                     df = evaluate_entry(entry, results, world=experiment.world, seed=seed, episodes=episodes,
@@ -808,7 +808,7 @@ def run_stage1(experiment: Experiment, results=DEFAULT_RESULTS, *, episodes: int
                                             if source is not None else experiment.sweep if swept is not None
                                             else ""}))
         missing.pop(entry.name, None)
-        log(f"[{experiment.name}] {entry.name}: {how} -> {csv_path} ({wall:.1f} s)")
+        log(f"[{experiment.name}] {entry.name}: {how} -> {csv_path}" + ("" if in_workers else f" ({wall:.1f} s)"))
     write_missing(results, experiment.name, missing, experiment.entry_names())
     report["seconds"]["total"] = time.perf_counter() - t_all
     return report
