@@ -683,10 +683,10 @@ def test_continuation_with_another_preset_keeps_the_published_action_set(monkeyp
     unmasked = with_overrides(PRESETS["cpu"], action_mask=False)
     monkeypatch.setattr(run, "_published_config", lambda published_dir: (unmasked, {}))
     assert PRESETS["cpu_anneal"].action_mask is True
-    assert run.continuation_config("pub", PRESETS["cpu_anneal"]).action_mask is False
-    assert run.continuation_config("pub", PRESETS["cpu_anneal"], overrides={"action_mask": True}).action_mask is True
     kept = run.continuation_config("pub", PRESETS["cpu_anneal"])
+    assert kept.action_mask is False
     assert kept.temperature_final == PRESETS["cpu_anneal"].temperature_final   # the recipe is the preset's
+    assert run.continuation_config("pub", PRESETS["cpu_anneal"], overrides={"action_mask": True}).action_mask is True
 
 
 def test_continue_from_with_another_preset_resumes_if_started(runs, tmp_path):
