@@ -669,6 +669,25 @@ def _shard(entry: Entry, results: str, world: str, seed: int, episodes: int, cou
     return df, df.attrs.get("policy_info", {}), time.perf_counter() - t0
 
 
+def _task_cost(entry: Entry, results, counts) -> float:
+    """A learned entry's relative evaluation cost: its checkpoint's size (which grows with the network's
+    weights, and so with its forward pass) times the UAVs it moves; a baseline's, 0 (far cheaper)."""
+    if not entry.needs_checkpoint:
+        return 0.0
+    return float(entry.checkpoint_path(results).stat().st_size) * sum(counts)
+
+
+def worker_tasks(todo, results, uavs) -> list[tuple[Entry, tuple[int, ...]]]:
+    """The (entry, UAV counts) tasks of `_evaluate_in_workers`, in the order they are handed out. No
+    policy's episodes depend on what ran before or beside them (deterministic, or draws keyed by
+    episode and step): a learned entry gets one task per UAV count; a baseline, cheap, one task for
+    all its counts. The longest tasks go first (`_task_cost`), so that no worker is left with a long
+    one at the end while the others idle."""
+    tasks = [(e, (n,)) for e in todo if e.needs_checkpoint for n in sorted(uavs, reverse=True)]
+    tasks += [(e, tuple(uavs)) for e in todo if not e.needs_checkpoint]
+    return sorted(tasks, key=lambda t: -_task_cost(t[0], results, t[1]))
+
+
 def _evaluate_in_workers(experiment: Experiment, todo, results, *, seed: int, episodes: int, uavs, device: str,
                          batch_size: int, threads, jobs: int) -> dict:
     """{entry name: its per-episode table (UAV counts in order; attrs["worker_s"]: the seconds its tasks
@@ -679,11 +698,7 @@ def _evaluate_in_workers(experiment: Experiment, todo, results, *, seed: int, ep
     import pandas as pd
 
     parts, out = {e.name: {} for e in todo}, {}
-    # No policy's episodes depend on what ran before or beside them (deterministic, or draws keyed by
-    # episode and step): a learned entry gets one task per UAV count, the larger teams first (the
-    # longest tasks start early); a baseline, cheap, one task for all its counts.
-    tasks = [(e, (n,)) for e in todo if e.needs_checkpoint for n in sorted(uavs, reverse=True)]
-    tasks += [(e, tuple(uavs)) for e in todo if not e.needs_checkpoint]
+    tasks = worker_tasks(todo, results, uavs)
     if not tasks:
         return out
     log(f"[{experiment.name}] evaluating {len(todo)} entries in {len(tasks)} tasks on {jobs} worker processes")

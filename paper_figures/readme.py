@@ -7,8 +7,6 @@ from pathlib import Path
 
 import pandas as pd
 
-from benchmark.stats import t_interval
-
 from .tables import read_summary
 
 __all__ = ["ReadmeError", "update_region", "table2_region", "update_table2", "headline_region", "update_headline",
@@ -140,23 +138,27 @@ HEADLINE = "cpu_anneal"
 
 def headline_region(results: str | Path = "results") -> str:
     """README's headline table from results/cpu_anneal/: RTN-Explorer's exploration and return at 2-6
-    UAVs as the mean over its training seeds ± the 95 % t half-width, greedy and under Eq. 28, beside
-    the paper's (from results/table2/summary.csv), and the greedy loops (% of UAVs, pooled over seeds)."""
+    UAVs as the sweep's summary.csv gives them (the mean over its training seeds ± the 95 % t
+    half-width), greedy and under Eq. 28, beside the paper's (from results/table2/summary.csv), and the
+    greedy loops (% of UAVs, pooled over seeds, from each seed's failure analysis)."""
     folder = Path(results) / HEADLINE
     try:
-        per_seed = pd.read_csv(folder / "per_seed.csv")
+        summary = pd.read_csv(folder / "summary.csv")
     except OSError as err:
-        raise ReadmeError(f"cannot read {folder / 'per_seed.csv'}: {err.strerror or err}; run `make headline`") from None
+        raise ReadmeError(f"cannot read {folder / 'summary.csv'}: {err.strerror or err}; run `make headline`") from None
     paper = _summary(Path(results))
-    seeds = sorted(int(s) for s in per_seed["train_seed"].unique())
-    uavs = [n for n in UAVS if (per_seed["uavs"] == n).any()]
+    seeds = sorted({int(s) for t in summary["train_seeds"] for s in str(t).split()})
+    uavs = [n for n in UAVS if (summary["uavs"] == n).any()]
 
     def stat_row(label, selection, metric):
         cells = []
         for n in uavs:
-            x = per_seed[(per_seed["action_selection"] == selection) & (per_seed["uavs"] == n)][metric] * 100
-            half = t_interval(x.to_numpy())[2]
-            cells.append("–" if x.empty else f"{x.mean():.1f} ± {half:.1f}" if half == half else f"{x.mean():.1f}")
+            r = summary[(summary["action_selection"] == selection) & (summary["uavs"] == n)]
+            if r.empty:
+                cells.append("–")
+                continue
+            mean, half = 100 * float(r[metric].iloc[0]), 100 * float(r[f"{metric}_ci_half_width"].iloc[0])
+            cells.append(f"{mean:.1f} ± {half:.1f}" if half == half else f"{mean:.1f}")
         return f"| {label} | " + " | ".join(cells) + " |"
 
     def paper_row(label, metric):

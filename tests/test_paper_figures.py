@@ -613,6 +613,27 @@ def test_stage1_in_worker_processes_writes_the_same_tables(tmp_path, capsys):
     assert main(["evaluate", "table2", "--jobs", "0", "--results", str(tmp_path / "x")]) == 2
 
 
+def test_worker_tasks_hand_out_the_longest_first():
+    """Table 2's worker tasks: one per learned entry and UAV count, the costliest first (the centering
+    network, the largest checkpoint, at 6 UAVs), each entry's larger teams before its smaller ones,
+    and the baselines, one task for all counts, last."""
+    from paper_figures.experiments import worker_tasks
+
+    exp = load_registry()["table2"]
+    entries = exp.entries                             # with the Eq. 28 twin of every learned entry
+    tasks = worker_tasks(entries, REPO / "results", UAVS)
+    learned = [t for t in tasks if t[0].needs_checkpoint]
+    assert len(learned) == len(UAVS) * sum(e.needs_checkpoint for e in entries)
+    assert tasks[0][0].name.startswith("centering") and tasks[0][1] == (6,)
+    assert [t[0].needs_checkpoint for t in tasks] == sorted((t[0].needs_checkpoint for t in tasks), reverse=True)
+    assert all(t[1] == UAVS for t in tasks if not t[0].needs_checkpoint)
+    for e in entries:
+        if e.needs_checkpoint:
+            assert [t[1][0] for t in tasks if t[0] is e] == sorted(UAVS, reverse=True), e.name
+    sizes = [t[0].checkpoint_path(REPO / "results").stat().st_size * t[1][0] for t in learned]
+    assert sizes == sorted(sizes, reverse=True)
+
+
 def test_kernel_paths_counts_differing_episodes_and_cell_moves(tmp_path):
     """One of 20 episodes at 2 UAVs differs (one more UAV home): 1 differing episode, a return move of
     +2.5 points at 2 UAVs and none elsewhere; a kept table of another checkpoint is not compared."""

@@ -59,16 +59,22 @@ def test_table2_region_from_a_hand_built_summary(tmp_path):
 def test_headline_region_from_a_hand_built_sweep(tmp_path):
     from paper_figures.readme import HEADLINE, headline_region
 
+    from suite.sweep import _summaries
+
     rows, table2 = [], []
     for n in (2, 3):
-        for seed, (e, r) in enumerate(((0.97, 0.90), (0.98, 0.95), (0.99, 1.00))):
-            for sel in ("greedy", "softmax:0.1"):
-                rows.append({"variant": "global_local+centering", "action_selection": sel, "uavs": n,
-                             "train_seed": seed, "exploration_rate": e, "return_rate": r if sel == "greedy" else 1.0})
+        for seed, (e, r) in enumerate(((0.97, 90), (0.98, 95), (0.99, 100))):
+            for sel in ("greedy", "softmax:0.1"):  # one episode per seed, 100 UAVs launched in it
+                rows.append({"variant": "global_local+centering", "action_selection": sel, "penalty": "shortest_path",
+                             "difficulty": "1,1", "uavs": n, "preset": "cpu_anneal", "world": "paper",
+                             "gradient_steps": 220000, "cell": f"s{seed}", "train_seed": seed, "episode": 0,
+                             "exploration_rate": e, "returned": r if sel == "greedy" else 100, "launched": 100,
+                             "crashed": 0})
         for metric, paper in (("exploration_rate", 92.5), ("return_rate", 93.1)):
             table2.append(_row("global_local+centering", "rtn", metric, n, 0.0, paper=paper))
     (tmp_path / HEADLINE).mkdir()
-    pd.DataFrame(rows).to_csv(tmp_path / HEADLINE / "per_seed.csv", index=False)
+    _, summary = _summaries(pd.DataFrame(rows), {})  # the sweep's own across-seed summary, as make headline copies it
+    summary.to_csv(tmp_path / HEADLINE / "summary.csv", index=False)
     (tmp_path / "table2").mkdir()
     pd.DataFrame(table2).to_csv(tmp_path / "table2" / "summary.csv", index=False)
     lines = headline_region(tmp_path).splitlines()
