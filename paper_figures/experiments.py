@@ -41,7 +41,7 @@ import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from benchmark.env.config import DEFAULT_WORLD, EpisodeSpec
+from benchmark.env.config import DEFAULT_WORLD, WORLD_PRESETS, EpisodeSpec
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_RESULTS = Path("results")
@@ -141,6 +141,7 @@ class Entry:
     train_target: str | None = None
     note: str | None = None  # shown under the entry's line in the table (e.g. how its budget was chosen)
     trained_difficulty: tuple[int, int] | None = None  # the checkpoint's training difficulty, if not `difficulty`
+    trained_world: str = DEFAULT_WORLD  # the world preset the checkpoint was trained in (evaluated in the experiment's)
     action_selection: str = ""  # a learned entry's (benchmark.policy.ActionSelection text); "" for a baseline
     agent_label: str = ""  # the label without the action selection (the paper's name of the agent)
 
@@ -230,11 +231,14 @@ def _entry(exp: str, raw: dict) -> Entry:
         trained = check_difficulty(raw["trained_difficulty"]) if "trained_difficulty" in raw else None
     except ValueError as err:
         raise RegistryError(f"{where}: {err}") from None
+    trained_world = str(raw.get("trained_world", DEFAULT_WORLD))
+    if trained_world not in WORLD_PRESETS:
+        raise RegistryError(f"{where}: trained_world {trained_world!r}; allowed: {', '.join(WORLD_PRESETS)}")
     entry = Entry(experiment=exp, name=name, label=str(raw.get("label", name)), policy=raw["policy"],
                   penalty=raw["penalty"], difficulty=difficulty, variant=str(raw.get("variant", "") or ""),
                   inner=raw.get("inner"), checkpoint=raw.get("checkpoint"), paper=raw.get("paper"),
                   train=raw.get("train"), train_target=raw.get("train_target"), note=raw.get("note"),
-                  trained_difficulty=trained)
+                  trained_difficulty=trained, trained_world=trained_world)
     if entry.needs_checkpoint and not entry.checkpoint:
         raise RegistryError(f"{where}: policy {entry.policy!r} needs a 'checkpoint' path")
     return entry
@@ -330,8 +334,9 @@ LIKE_KEYS = ("source", "metrics", "entries", "claims", "uavs", "seed", "episodes
 
 def _derived_spec(experiments: dict, name: str, spec: dict) -> dict:
     """`spec`, or for {"like": BASE, ...} BASE's entries, claims and protocol with `spec`'s keys over
-    them (e.g. Fig. 3 in the tight world). The entries lose their `paper` keys (the paper reports its
-    own world only); the claims stay, to be tested where the world differs."""
+    them (e.g. Fig. 3 in the tight world), with the entries of its own "more_entries" (e.g. an agent
+    trained in that world) before the baselines. The entries lose their `paper` keys (the paper reports its own world
+    only); the claims stay, to be tested where the world differs."""
     base_name = spec.get("like")
     if base_name is None:
         return spec
@@ -343,7 +348,12 @@ def _derived_spec(experiments: dict, name: str, spec: dict) -> dict:
         raise RegistryError(f"experiment {name!r}: an experiment with 'like' takes {base_name!r}'s entries; "
                             "it cannot list its own")
     entries = [{k: v for k, v in e.items() if k != "paper"} for e in base.get("entries", [])]
-    return {**{k: base[k] for k in LIKE_KEYS if k in base}, "entries": entries, **spec}
+    more = spec.get("more_entries", [])
+    if not isinstance(more, list):
+        raise RegistryError(f"experiment {name!r}: more_entries must be a list of entries")
+    own = {k: v for k, v in spec.items() if k != "more_entries"}
+    at = next((i for i, e in enumerate(entries) if e.get("policy") in BASELINES), len(entries))  # before the baselines
+    return {**{k: base[k] for k in LIKE_KEYS if k in base}, **own, "entries": entries[:at] + more + entries[at:]}
 
 
 def select_experiments(registry: dict[str, Experiment], names) -> list[Experiment]:
@@ -548,6 +558,8 @@ def _check_trained_for(entry: Entry, info: dict) -> str | None:
     d = info.get("difficulty")
     if d and tuple(int(v) for v in d) != entry.training_difficulty:
         problems.append(f"trained at difficulty {list(d)} (registry: {list(entry.training_difficulty)})")
+    if info.get("world") and info["world"] != entry.trained_world:
+        problems.append(f"trained in world {info['world']!r} (registry: {entry.trained_world!r})")
     return "; ".join(problems) or None
 
 

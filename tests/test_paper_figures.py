@@ -229,7 +229,12 @@ def test_a_derived_experiment_takes_its_base_and_refuses_what_it_cannot_mean(tmp
             "episodes": 7, "uavs": [2, 3], "figure": "fig3"}
     for derived, needle in [({"like": "b", "world": "tight"}, None),
                             ({"like": "nope"}, "like='nope' must name an experiment"),
-                            ({"like": "b", "entries": []}, "cannot list its own")]:
+                            ({"like": "b", "entries": []}, "cannot list its own"),
+                            ({"like": "b", "more_entries": {"name": "x"}}, "more_entries must be a list"),
+                            ({"like": "b", "more_entries": [{"name": "t", "policy": "rtn", "penalty": "shortest_path",
+                                                             "difficulty": [1, 1], "checkpoint": "results/t.pt",
+                                                             "trained_world": "nowhere"}]},
+                             "trained_world 'nowhere'; allowed: paper, tight")]:
         path = tmp_path / "registry.json"
         path.write_text(json.dumps({"experiments": {"b": base, "d": derived}}))
         if needle:
@@ -239,6 +244,19 @@ def test_a_derived_experiment_takes_its_base_and_refuses_what_it_cannot_mean(tmp
         d = load_registry(path)["d"]
         assert (d.world, d.episodes, d.uavs, d.like, d.figure) == ("tight", 7, (2, 3), "b", "d")
         assert d.entry("a").paper is None and d.entry("a").checkpoint == "results/a.pt"
+    # more_entries: the base's entries, then an agent of the derived experiment's own (trained in its world)
+    tight_agent = {"name": "t", "policy": "rtn", "variant": "global_local+centering", "penalty": "shortest_path",
+                   "difficulty": [1, 1], "checkpoint": "results/t.pt", "trained_world": "tight"}
+    path.write_text(json.dumps({"experiments": {"b": base, "d": {"like": "b", "world": "tight",
+                                                                 "more_entries": [tight_agent]}}}))
+    d = load_registry(path)["d"]
+    assert [e.name for e in d.entries] == ["a", "a@softmax0.1", "t", "t@softmax0.1", "frontier", "random"]
+    assert d.entry("t").trained_world == "tight" and d.entry("a").trained_world == "paper"
+    from paper_figures.experiments import _check_trained_for
+    info = {"variant": "global_local+centering", "penalty": "shortest_path", "difficulty": [1, 1], "world": "paper"}
+    assert "trained in world 'paper' (registry: 'tight')" in _check_trained_for(d.entry("t"), info)
+    assert _check_trained_for(d.entry("t"), {**info, "world": "tight"}) is None
+    assert _check_trained_for(d.entry("a"), {**info, "variant": "none"}) is None
 
 
 def _sweep_registry(tmp_path: Path, results: Path) -> Path:
@@ -477,13 +495,16 @@ def test_makefile_trains_every_registry_agent(tmp_path):
     reg = load_registry()
     by_target = {}
     for exp in reg.values():
-        for e in exp.entries if not exp.like else ():  # a derived experiment's are its base's
+        base = {e.name for e in reg[exp.like].entries} if exp.like else set()
+        for e in exp.entries:
+            if e.name in base:  # a derived experiment's are its base's; its more_entries are its own
+                continue
             if e.needs_checkpoint and e.action_selection == "greedy":  # its soft-max twin shares the checkpoint
                 by_target.setdefault(e.train_target, []).append(e)
     assert set(by_target) <= {"headline", "train-table2", "train-fig4", "train-fig5", "train-table2-anneal",
-                              "train-fig4-anneal", "train-fig5-anneal"}
+                              "train-fig4-anneal", "train-fig5-anneal", "train-fig-energy-anneal"}
     for target in ("train-table2", "train-fig4", "train-fig5", "train-table2-anneal", "train-fig4-anneal",
-                   "train-fig5-anneal"):
+                   "train-fig5-anneal", "train-fig-energy-anneal"):
         dry = subprocess.run(["make", "-n", "-f", str(top), "-C", str(tmp_path), target, "RESULTS=results"],
                              capture_output=True, text=True, check=True).stdout
         for e in by_target.get(target, []):
