@@ -16,14 +16,16 @@
 #                                      checkpoint + run record to results/checkpoints/<experiment>/<entry>/
 #   make fig-energy                    the energy-budget sweep (results/energy/sweep.json): every entry at initial
 #                                      energies [b, b+50], b = 100..400, 2 and 4 UAVs, 50 episodes of seed
-#                                      3,000,000 -> results/energy/energy_sweep.csv, then paper_figures/fig_energy.png/.pdf
+#                                      0 (the test stream) -> results/energy/energy_sweep.csv, then paper_figures/fig_energy.png/.pdf
 #                                      from that CSV alone; ENERGY_EPISODES=N, REUSE=1, JOBS, THREADS as above
 #   make train-fig4-anneal | train-fig5-anneal | train-table2-anneal
 #                                      continue each published agent of the experiment (Table 2: none, global_local,
 #                                      no_action_mask; centering's budget is matched by wall-clock) with cpu_anneal's
 #                                      last 20,000 gradient steps into runs/cpu_anneal/<experiment>/<entry>, then
 #                                      publish it to results/checkpoints/cpu_anneal/<experiment>/<entry>/
-#   make train-fig-energy              train the sweep's agent at the tight budget (world tight, energy 150-200)
+#   make train-fig-energy              train RTN-Explorer at the tight budget (world tight, energy 150-200), PRESET=cpu
+#   make train-fig-energy-anneal       the sweep's tight agent: that run continued with cpu_anneal's last 20,000
+#                                      gradient steps -> results/checkpoints/cpu_anneal/energy/tight/
 #   make leaderboard                   README.md's leaderboard: evaluate every missing cell of results/leaderboard/rows.json
 #                                      (100 episodes of seed 0 at 2-6 UAVs, paper and tight worlds) into
 #                                      results/leaderboard/<world>/<row>.csv, then rewrite the README's table from
@@ -105,9 +107,11 @@ train-table2-anneal: $(foreach v,none global_local no_action_mask,$(RESULTS)/che
 
 # The energy-budget sweep's agent trained where the budget binds (results/energy/sweep.json, entry rtn_tight).
 $(eval $(call pf_agent,energy,tight,global_local+centering,shortest_path,1 1,fp32,--world tight))
+$(eval $(call pf_continue,energy,tight,$(ANNEAL)))
+train-fig-energy-anneal: $(RESULTS)/checkpoints/$(ANNEAL)/energy/tight/agent.pt
 
 .PHONY: table2 fig3 fig4 fig5 fig3_tight fig4_tight fig3-5 reproduce headline results-index thresholds check-thresholds train-table2 train-fig4 train-fig5 \
-	fig-energy train-fig-energy leaderboard train-fig4-anneal train-fig5-anneal train-table2-anneal
+	fig-energy train-fig-energy train-fig-energy-anneal leaderboard train-fig4-anneal train-fig5-anneal train-table2-anneal
 
 train-table2: $(STAMP) $(foreach v,$(PF_TABLE2_AGENTS) no_action_mask,$(RESULTS)/checkpoints/table2/$(v)/agent.pt)
 train-fig4: $(STAMP) $(PF_RTN) $(foreach p,$(PF_FIG4_AGENTS),$(RESULTS)/checkpoints/fig4/$(p)/agent.pt)

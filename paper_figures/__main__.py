@@ -130,7 +130,7 @@ def _parser() -> argparse.ArgumentParser:
                     help="initial energies [B, B+50] (default: the spec's, 100 150 200 250 300 400)")
     es.add_argument("--uavs", type=int, nargs="+", default=None, help="UAV counts (default: the spec's, 2 4)")
     es.add_argument("--episodes", type=int, default=None, help="episodes per cell (default: the spec's, 50)")
-    es.add_argument("--seed", type=int, default=None, help="episode stream seed (default: the spec's, 3000000)")
+    es.add_argument("--seed", type=int, default=None, help="episode stream seed (default: the spec's, 0: the test stream)")
     es.add_argument("--policies", nargs="+", default=None, choices=POLICY_NAMES, help="only entries of these policies")
     es.add_argument("--entries", nargs="+", default=None, help="only these entries")
     es.add_argument("--spec", default=None, help="sweep spec (default <results>/energy/sweep.json, else the "

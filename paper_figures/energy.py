@@ -4,9 +4,9 @@ Every entry of the sweep spec (results/energy/sweep.json: the paper's RTN-Explor
 energy around it, agents trained at another budget, the map-aware bound and the frontier and random
 baselines; learned entries once per action selection) is evaluated in the paper's world with the
 initial energies drawn in [b, b + 50] for each budget b (`WorldConfig.with_energy_budget`), for each
-UAV count, on episodes 0..episodes-1 of one seed stream (3,000,000 by default: apart from the test
-stream 0 of the tables, the training streams 1,000,000 + seed and the validation streams 2,000,000 +
-seed). Every policy of a cell plays the same episodes; with one range width, episode i also has the
+UAV count, on episodes 0..episodes-1 of one seed stream (0 by default: the test stream of the tables
+and the leaderboard, apart from the training streams 1,000,000 + seed, the validation streams
+2,000,000 + seed and the selection stream 3,000,000). Every policy of a cell plays the same episodes; with one range width, episode i also has the
 same map, starts and energy offsets at every budget.
 
 Energies in observations are divided by the world's `energy_norm`, which `with_energy_budget` keeps
@@ -135,7 +135,7 @@ def load_sweep(path=None, results=DEFAULT_RESULTS) -> Sweep:
     names = [e.name for e in entries]
     if not names or len(set(names)) != len(names):
         raise RegistryError(f"{where}: entry names must be unique and at least one; got {names}")
-    seed = int(raw.get("seed", 3_000_000))
+    seed = int(raw.get("seed", 0))
     if seed < 0:
         raise RegistryError(f"{where}: seed={seed} must be >= 0")
     return Sweep(title=str(raw.get("title", "Energy-budget sweep")),

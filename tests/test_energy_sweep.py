@@ -22,7 +22,7 @@ from paper_figures.__main__ import main
 from paper_figures.energy import (SWEEP_COLUMNS, check_agent, load_sweep, spec_path, summary_path)
 from paper_figures.experiments import REPO
 
-RTN = "checkpoints/table2/global_local+centering/agent.pt"
+RTN = "checkpoints/cpu_anneal/s0/agent.pt"
 BUDGETS = (5, 15)
 ENTRIES = ("rtn", "rtn@softmax0.1", "rtn_tight", "rtn_tight@softmax0.1", "half_energy_return",
            "half_energy_return@softmax0.1", "map_aware", "frontier", "random")
@@ -89,7 +89,7 @@ def test_a_budget_is_the_paper_world_with_another_energy_range():
         assert w.energy_scale == paper.energy_scale and w.reward == paper.reward and w.size == paper.size
     assert s.world(400).energy_range == paper.energy_range and s.world(400) == paper
     assert WORLD_PRESETS["tight"] == paper.with_energy_budget(150) and WORLD_PRESETS["tight"].energy_range == (150, 200)
-    assert s.seed == 3_000_000 and s.budgets[0] == 100 and s.budgets[-1] == 400 and s.uavs == (2, 4)
+    assert s.seed == 0 and s.budgets[0] == 100 and s.budgets[-1] == 400 and s.uavs == (2, 4)
     # one range width: episode i has the same map, starts and energy offsets at every budget
     a = sample_episodes(s.seed, np.arange(4), s.world(100), num_uavs=4)
     b = sample_episodes(s.seed, np.arange(4), s.world(300), num_uavs=4)
@@ -106,15 +106,15 @@ def test_the_sweep_writes_every_cell_and_lists_the_untrained_agent(sweep):
     ok = df[df.status == "ok"]
     assert set(df[df.status != "ok"].entry) == {"rtn_tight", "rtn_tight@softmax0.1"}
     assert set(df[df.entry == "rtn_tight"].status) == {"not trained yet"}
-    assert "make train-fig-energy" in df[df.entry == "rtn_tight"].detail.iloc[0]
-    assert (ok.episodes == 2).all() and (ok.launched == 4).all() and set(ok.seed) == {3_000_000}
+    assert "make train-fig-energy-anneal" in df[df.entry == "rtn_tight"].detail.iloc[0]
+    assert (ok.episodes == 2).all() and (ok.launched == 4).all() and set(ok.seed) == {0}
     assert set(zip(ok.budget_lo, ok.budget_hi)) == {(5, 55), (15, 65)}
     assert ok[["exploration_pct", "return_pct"]].notna().all().all()
     assert ((ok.exploration_lo_pct <= ok.exploration_pct) & (ok.exploration_pct <= ok.exploration_hi_pct)).all()
     assert ((ok.return_lo_pct <= ok.return_pct) & (ok.return_pct <= ok.return_hi_pct)).all()
     assert set(ok[ok.policy == "rtn"].action_selection) == {"greedy", "softmax:0.1"}
     assert set(df.command) == {f"python -m paper_figures energy-sweep --budgets 5 15 --uavs 2 --episodes 2 "
-                               f"--seed 3000000 --results {results}"}
+                               f"--seed 0 --results {results}"}
     missing = json.loads((results / "energy" / "missing.json").read_text())["missing"]
     assert [m["entry"] for m in missing] == ["rtn_tight", "rtn_tight@softmax0.1"]
     # the per-episode table of an entry matches its summary row
@@ -230,7 +230,13 @@ def test_the_make_target_runs_both_stages_and_trains_the_tight_agent(tmp_path):
     train = dry("train-fig-energy", "RESULTS=results")
     assert "--out runs/energy/tight --resume-if-started --world tight" in train
     assert "agents.checkpoint publish runs/energy/tight results/checkpoints/energy/tight --dtype fp32" in train
-    assert load_sweep().entry("rtn_tight").checkpoint == "results/checkpoints/energy/tight/agent.pt"
+    # the sweep's tight agent: the tight-world `cpu` run continued with cpu_anneal's last 20,000 steps
+    anneal = dry("train-fig-energy-anneal", "RESULTS=results")
+    assert ("--preset cpu_anneal --continue-from results/checkpoints/energy/tight --threads 1 "
+            "--out runs/cpu_anneal/energy/tight --resume-if-started") in anneal
+    assert "publish runs/cpu_anneal/energy/tight results/checkpoints/cpu_anneal/energy/tight --dtype fp32" in anneal
+    assert load_sweep().entry("rtn_tight").checkpoint == "results/checkpoints/cpu_anneal/energy/tight/agent.pt"
+    assert load_sweep().entry("rtn").checkpoint == "results/checkpoints/cpu_anneal/s0/agent.pt"
 
 
 def test_the_map_aware_bound_is_at_or_above_every_policy_that_returns_as_much():
