@@ -293,7 +293,8 @@ def load_policy_weights(path: str | os.PathLike) -> dict:
 
 def main(argv=None) -> int:
     """``python -m agents.checkpoint export CKPT OUT [--dtype fp32|bf16]``;
-    ``... publish RUN_DIR OUT_DIR [--dtype fp32|bf16] [--checkpoint CKPT]``; ``... check FILE``."""
+    ``... publish RUN_DIR OUT_DIR [--dtype fp32|bf16] [--checkpoint CKPT]``; ``... snapshot RUN_DIR OUT_DIR``;
+    ``... check FILE``."""
     import argparse
 
     parser = argparse.ArgumentParser(prog="python -m agents.checkpoint", description=main.__doc__)
@@ -307,6 +308,10 @@ def main(argv=None) -> int:
     pub.add_argument("out_dir", help="folder for agent.pt, run.json, metrics.csv, ..., learning_curve.png")
     pub.add_argument("--dtype", default="fp32", choices=("fp32", "bf16"))
     pub.add_argument("--checkpoint", default=None, help="a ckpt_<step>.pt of the run (default: its newest)")
+    sn = sub.add_parser("snapshot", help="an unfinished run's newest checkpoint (no replay buffer) and record, "
+                                         "to commit and continue elsewhere")
+    sn.add_argument("run_dir", help="a training run folder")
+    sn.add_argument("out_dir", help="a new folder, or an earlier snapshot of the same run (replaced)")
     ck = sub.add_parser("check", help="validate a checkpoint file")
     ck.add_argument("path")
     args = parser.parse_args(argv)
@@ -317,6 +322,14 @@ def main(argv=None) -> int:
                 src = latest_checkpoint(src)
             out = export_policy(src, args.out, args.dtype)
             print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB) from {src}")
+        elif args.cmd == "snapshot":
+            from agents.run_folder import snapshot_run
+            try:
+                out, step = snapshot_run(args.run_dir, args.out_dir)
+            except (FileNotFoundError, FileExistsError) as err:
+                print(f"error: {err}")
+                return 1
+            print(f"wrote {out}: the state of {args.run_dir} at gradient step {step:,} (resume: {out}/README.md)")
         elif args.cmd == "publish":
             out = publish_run(args.run_dir, args.out_dir, args.dtype, args.checkpoint)
             print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB) and the run record of {args.run_dir}")

@@ -32,7 +32,7 @@ from agents.fast.kernels import kernels
 from agents.network import count_parameters
 
 __all__ = ["RunFolder", "METRICS_COLUMNS", "EVAL_COLUMNS", "TIMING_COLUMNS", "git_info", "refuse_existing_run",
-           "default_run_dir"]
+           "default_run_dir", "snapshot_run"]
 
 METRICS_COLUMNS = ("grad_step", "env_steps", "transitions", "episodes", "loss", "mean_q", "exploration_rate",
                    "return_rate", "episode_return", "buffer_size", "transitions_per_s", "grad_steps_per_s", "wall_s")
@@ -206,6 +206,48 @@ def _fmt(v) -> str:
     if isinstance(v, float):
         return "" if np.isnan(v) else repr(v)
     return str(v)
+
+
+SNAPSHOT_FILES = ("config.json", "command.txt", "git.json", "metrics.csv", "eval.csv")
+"""What `snapshot_run` copies beside the newest training checkpoint."""
+
+
+def snapshot_run(run_dir: str | Path, out_dir: str | Path) -> tuple[Path, int]:
+    """The state of an unfinished run, small enough to commit, so that it can be continued elsewhere:
+    out_dir/checkpoints/ckpt_<step>.pt (the run's newest training checkpoint, without its replay buffer),
+    its record (`SNAPSHOT_FILES`, the CSV logs up to that step) and README.md (how to continue it: copy
+    the folder back and `--resume`; the replay buffer is refilled by the behaviour policy, so the run
+    goes on inexactly from there). An out_dir holding an earlier snapshot of the same run (the same
+    config.json "train" section) is replaced; anything else there is refused. Returns (out_dir, step)."""
+    run, out = Path(run_dir), Path(out_dir)
+    found = checkpoint_paths(run)
+    if not (run / "config.json").is_file() or not found:
+        raise FileNotFoundError(f"run_dir={str(run)!r} holds no run with a checkpoint to snapshot")
+    step, ckpt = found[-1]
+    train = json.loads((run / "config.json").read_text())["train"]
+    if out.exists():
+        old = out / "config.json"
+        same = old.is_file() and json.loads(old.read_text()).get("train") == train
+        if not same:
+            raise FileExistsError(f"out_dir={str(out)!r} exists and is not a snapshot of {run}; give a new folder")
+        shutil.rmtree(out)
+    (out / "checkpoints").mkdir(parents=True)
+    shutil.copyfile(ckpt, out / "checkpoints" / ckpt.name)
+    for name in SNAPSHOT_FILES:
+        if (run / name).is_file():
+            shutil.copyfile(run / name, out / name)
+    for name in ("metrics.csv", "eval.csv"):
+        _truncate_csv(out / name, step)
+    total = int(train["total_gradient_steps"])
+    (out / "README.md").write_text(
+        f"A snapshot of the training run `{run}`, not finished: its newest training checkpoint, at gradient\n"
+        f"step {step:,} of {total:,} (`checkpoints/`), and its record up to that step (`metrics.csv`, `eval.csv`:\n"
+        f"the in-training validation evaluations; `command.txt`: how it was started). To continue it:\n\n"
+        f"    mkdir -p {run.parent} && cp -r {out} {run} && python -m benchmark train --resume {run}\n\n"
+        f"(or the command in `command.txt`, whose `--resume-if-started` resumes it). The replay buffer is not\n"
+        f"kept: the resumed run refills it with the behaviour policy before its next gradient step, so from\n"
+        f"there on it differs from an uninterrupted run. Written by `python -m agents.checkpoint snapshot`.\n")
+    return out, step
 
 
 def _truncate_csv(path: Path, max_step: int) -> None:

@@ -609,16 +609,34 @@ def test_learning_curve_is_drawn_from_the_run_folder(runs, tmp_path):
         curves_main([str(tmp_path)])   # no metrics.csv there
 
 
-def test_resume_without_the_replay_file_refills_and_warns(runs, tmp_path):
-    """A run folder copied without its replay file (as committed under results/runs/) still resumes:
-    the buffer is refilled by the behaviour policy, with a warning that the run is no longer exact."""
+def test_a_snapshot_resumes_without_the_replay_file_refilling_it_and_warns(runs, tmp_path, capsys):
+    """`python -m agents.checkpoint snapshot` (a run's state as committed under results/runs/): the newest
+    training checkpoint without its replay buffer, the record up to its step and how to continue; copied
+    back, it resumes: the buffer is refilled by the behaviour policy, with a warning that the run is no
+    longer exact. A second snapshot replaces the first; a folder holding anything else is refused."""
     import shutil
 
-    ref, _, _ = runs
+    from agents.checkpoint import main as checkpoint_main
+
+    ref, _, final = runs
+    snap = tmp_path / "snap"
+    for _ in range(2):  # the second replaces the first
+        assert checkpoint_main(["snapshot", str(ref), str(snap)]) == 0
+    assert sorted(p.name for p in (snap / "checkpoints").iterdir()) == [final]
+    assert {p.name for p in snap.iterdir()} == {"checkpoints", "config.json", "command.txt", "git.json",
+                                                "metrics.csv", "eval.csv", "README.md"}
+    step = int(final[5:14])
+    assert max(int(r["grad_step"]) for r in _rows(snap / "metrics.csv")) == step
+    assert f"cp -r {snap} {ref} && python -m benchmark train --resume {ref}" in (snap / "README.md").read_text()
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "notes.txt").write_text("mine")
+    capsys.readouterr()
+    assert checkpoint_main(["snapshot", str(ref), str(other)]) == 1
+    assert "is not a snapshot of" in capsys.readouterr().out and (other / "notes.txt").read_text() == "mine"
+    assert checkpoint_main(["snapshot", str(tmp_path / "nothing"), str(tmp_path / "x")]) == 1
     copy = tmp_path / "copy"
-    shutil.copytree(ref, copy)
-    for f in (copy / "checkpoints").glob("replay_*.pt"):
-        f.unlink()
+    shutil.copytree(snap, copy)
     out = subprocess.run(_cmd("--resume", str(copy), "--steps", "320", "--no-progress"), cwd=ROOT, env=_env(),
                          capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
