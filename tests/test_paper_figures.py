@@ -82,13 +82,18 @@ def read_summary(results: Path, experiment: str) -> pd.DataFrame:
 def test_registry_matches_the_paper():
     reg = load_registry()
     assert list(reg) == ["table2", "fig3", "fig4", "fig5", "headline", "fig3_tight", "fig4_tight"]
-    # ours: Fig. 3 and Fig. 4 where energy binds, the same entries and claims without the paper's cells
-    for name in ("fig3", "fig4"):
+    # ours: Fig. 3 and Fig. 4 where energy binds, the same entries and claims without the paper's cells;
+    # Fig. 3's twin adds the agent trained there (and return on half energy around it) before the baselines
+    for name, own in (("fig3", ["rtn_tight", "half_energy_return_tight"]), ("fig4", [])):
         tight = reg[f"{name}_tight"]
         assert (tight.world, tight.like, tight.figure, tight.claims) == ("tight", name, f"{name}_tight", reg[name].claims)
-        assert [replace(e, experiment=name, paper=None) for e in tight.entries] == [
-            replace(e, paper=None) for e in reg[name].entries]
+        kept = [e for e in tight.entries if e.name.split("@")[0] not in own]
+        assert [replace(e, experiment=name, paper=None) for e in kept] == [replace(e, paper=None) for e in reg[name].entries]
         assert all(e.paper is None for e in tight.entries)
+        added = [e for e in tight.entries if e.name.split("@")[0] in own]
+        assert len(added) == 2 * len(own) and all(e.trained_world == "tight" for e in added)
+        assert all(e.checkpoint == "results/checkpoints/cpu_anneal/energy/tight/agent.pt" for e in added)
+        assert [e.is_baseline for e in tight.entries][-2:] == [True, True]
     t2 = reg["table2"]
     # the headline: the three training seeds of `make headline`, tabulated from the sweep's evaluation,
     # beside the paper's Table 2 row of RTN-Explorer
