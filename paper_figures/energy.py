@@ -74,8 +74,7 @@ class Sweep:
     seed: int
     penalty: str
     difficulty: tuple[int, int]
-    entries: tuple[Entry, ...]
-    trained_world: dict  # entry name -> the world preset its checkpoint was trained in ("" for a baseline)
+    entries: tuple[Entry, ...]  # each learned one names the world its checkpoint was trained in (trained_world)
 
     def world(self, budget: int):
         """The paper's world with initial energies in [budget, budget + 50] (its energy_norm unchanged)."""
@@ -109,7 +108,6 @@ def _positive_ints(name: str, values, where: str) -> tuple[int, ...]:
 
 def load_sweep(path=None, results=DEFAULT_RESULTS) -> Sweep:
     """The sweep spec (see spec_path)."""
-    from benchmark.env import WORLD_PRESETS
     from benchmark.env.config import check_difficulty
     path = spec_path(results, path)
     raw = read_spec_json(path, "energy sweep spec")
@@ -119,15 +117,8 @@ def load_sweep(path=None, results=DEFAULT_RESULTS) -> Sweep:
     except ValueError as err:
         raise RegistryError(f"{where}: {err}") from None
     penalty = str(raw.get("penalty", "shortest_path"))
-    entries, worlds = [], {}
-    for e in raw.get("entries", []):
-        entry = _entry(FOLDER, {"penalty": penalty, "difficulty": list(difficulty), **e})
-        world = str(e.get("trained_world", BASE_WORLD)) if entry.needs_checkpoint else ""
-        if entry.needs_checkpoint and world not in WORLD_PRESETS:
-            raise RegistryError(f"{where}: entry {entry.name!r}: trained_world {world!r}; allowed: "
-                                f"{', '.join(WORLD_PRESETS)}")
-        worlds[entry.name] = world
-        entries.append(entry)
+    entries = [_entry(FOLDER, {"penalty": penalty, "difficulty": list(difficulty), **e})
+               for e in raw.get("entries", [])]
     try:
         entries = with_action_selections(tuple(entries), raw.get("action_selections", ["greedy", "softmax:0.1"]))
     except ValueError as err:
@@ -142,8 +133,7 @@ def load_sweep(path=None, results=DEFAULT_RESULTS) -> Sweep:
                  budgets=tuple(sorted(set(_positive_ints("budgets", raw.get("budgets", []), where)))),
                  uavs=_positive_ints("uavs", raw.get("uavs", [2, 4]), where),
                  episodes=_positive_ints("episodes", [raw.get("episodes", 50)], where)[0], seed=seed,
-                 penalty=penalty, difficulty=difficulty, entries=entries,
-                 trained_world={e.name: worlds[e.name.split("@")[0]] for e in entries})
+                 penalty=penalty, difficulty=difficulty, entries=entries)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -177,7 +167,7 @@ def sweep_key(sweep: Sweep, entry: Entry, results, *, budgets, uavs, episodes: i
     worlds = [sweep.world(b) for b in budgets]
     return {"policy": entry.policy, "inner": entry.inner if entry.policy == "half_energy_return" else None,
             "variant": entry.variant if entry.needs_checkpoint else "",
-            "trained_world": sweep.trained_world.get(entry.name, ""),
+            "trained_world": trained_world(entry),
             "checkpoint_sha256": file_sha256(ckpt) if ckpt and ckpt.is_file() else "",
             "action_selection": entry.action_selection, "penalty": sweep.penalty,
             "difficulty": list(sweep.difficulty), "energy_ranges": [list(w.energy_range) for w in worlds],
@@ -209,14 +199,16 @@ def make_entry_policy(entry: Entry, results, config, *, seed: int, device: str =
                        seed=seed, inner=entry.inner or "rtn", action_selection=entry.action_selection or None)
 
 
-def check_agent(entry: Entry, info: dict, trained_world: str, config) -> str | None:
+def trained_world(entry: Entry) -> str:
+    """The world preset the entry's checkpoint was trained in ("" for a baseline)."""
+    return entry.trained_world if entry.needs_checkpoint else ""
+
+
+def check_agent(entry: Entry, info: dict, config) -> str | None:
     """Why a loaded learned policy is not the entry's agent (variant, penalty, difficulty, training world)
     or cannot read this world's energies (another energy scale); None when it is fine."""
     problems = [p for p in [_check_trained_for(entry, info)] if p]
     inner = info.get("inner", {}) if entry.policy == "half_energy_return" else info
-    world = inner.get("world") or BASE_WORLD
-    if trained_world and world != trained_world:
-        problems.append(f"trained in world {world!r} (spec: {trained_world!r})")
     scale = inner.get("energy_scale")
     if scale is not None and float(scale) != float(config.energy_scale):
         problems.append(f"reads energies divided by {scale}, but the sweep's worlds divide them by "
@@ -347,7 +339,7 @@ def run_sweep(results=DEFAULT_RESULTS, *, spec=None, budgets=None, uavs=None, ep
             try:
                 config = sweep.world(budgets[0])
                 policy = make_entry_policy(entry, results, config, seed=seed, device=device, threads=threads)
-                problem = check_agent(entry, policy.describe(), sweep.trained_world.get(entry.name, ""), config)
+                problem = check_agent(entry, policy.describe(), config)
             except _FAILURES as err:
                 problem = str(err)
         if problem:
@@ -427,7 +419,7 @@ def write_summary(results, sweep: Sweep, *, budgets, uavs, episodes: int, seed: 
             for n in uavs:
                 row = {"entry": entry.name, "label": entry.label, "policy": entry.policy,
                        "variant": entry.variant if entry.needs_checkpoint else "",
-                       "trained_world": sweep.trained_world.get(entry.name, ""),
+                       "trained_world": trained_world(entry),
                        "action_selection": entry.action_selection, "budget_lo": lo, "budget_hi": hi, "uavs": n,
                        "status": status, "detail": detail, "seed": seed, "checkpoint": entry.checkpoint or "",
                        "checkpoint_sha256": key["checkpoint_sha256"], "command": command}

@@ -198,18 +198,18 @@ def test_a_checkpoint_of_another_world_or_energy_scale_is_refused(sweep, tmp_pat
     path = tmp_path / "spec.json"
     path.write_text(json.dumps(spec))
     assert main(["energy-sweep", "--spec", str(path), "--results", str(results), "--entries", "rtn"]) == 1
-    assert "trained in world 'paper' (spec: 'tight')" in capsys.readouterr().err
+    assert "trained in world 'paper' (registry: 'tight')" in capsys.readouterr().err
     df = pd.read_csv(summary_path(results), keep_default_na=False, na_values=[""])
     assert set(df[df.entry == "rtn"].status) == {"wrong checkpoint"}
     s = load_sweep(sweep["spec"])
     entry = s.entry("rtn")
     info = {"name": "rtn", "variant": "global_local+centering", "penalty": "shortest_path", "difficulty": [1, 1],
             "world": "paper", "energy_scale": 450}
-    assert check_agent(entry, info, "paper", s.world(100)) is None
-    assert "divided by 200" in check_agent(entry, {**info, "energy_scale": 200}, "paper", s.world(100))
+    assert check_agent(entry, info, s.world(100)) is None
+    assert "divided by 200" in check_agent(entry, {**info, "energy_scale": 200}, s.world(100))
     her = s.entry("half_energy_return")
     assert "trained in world 'tight'" in check_agent(her, {"name": "half_energy_return",
-                                                           "inner": {**info, "world": "tight"}}, "paper", s.world(100))
+                                                           "inner": {**info, "world": "tight"}}, s.world(100))
 
 
 def test_the_make_target_runs_both_stages_and_trains_the_tight_agent(tmp_path):
