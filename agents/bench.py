@@ -308,6 +308,7 @@ def ab_compare(rev: str, rounds: int = 3, threads: int = 1, what: tuple[str, ...
     so that both see the same machine (quick: a few steps each, to test the plumbing). Returns
     per-round figures, medians and the median of the per-round ratios (working tree / rev)."""
     import os
+    import shutil
     import subprocess
     import sys
     import tempfile
@@ -354,6 +355,7 @@ def ab_compare(rev: str, rounds: int = 3, threads: int = 1, what: tuple[str, ...
                       "median_ratio": statistics.median(a / b for a, b in zip(runs["working_tree"], runs["rev"]))}
     finally:
         subprocess.run(["git", "worktree", "remove", "--force", str(tmp)], cwd=ROOT, capture_output=True)
+        shutil.rmtree(tmp.parent, ignore_errors=True)
     return out
 
 

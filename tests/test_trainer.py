@@ -793,9 +793,13 @@ def test_bench_train_section_times_each_mode_in_its_own_precision(monkeypatch, n
     assert f"{native}_eager_2_threads" in out["train_steps_per_s_by_mode"] and out["precision_chosen"] == native
 
 
-def test_bench_ab_compares_the_working_tree_with_a_revision():
-    """`python -m agents.bench ab --rev REV`: both versions measured, alternating; bad input named."""
+def test_bench_ab_compares_the_working_tree_with_a_revision(tmp_path, monkeypatch):
+    """`python -m agents.bench ab --rev REV`: both versions measured, alternating; bad input named;
+    nothing left behind (neither the worktree nor its temporary folder)."""
+    import tempfile
+
     from agents.bench import ab_compare
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
 
     def worktrees():
         return subprocess.run(["git", "worktree", "list"], cwd=ROOT, capture_output=True, text=True).stdout
@@ -813,7 +817,7 @@ def test_bench_ab_compares_the_working_tree_with_a_revision():
                            ({"rev": "HEAD", "what": ("eval",)}, "allowed values")):
         with pytest.raises(ValueError, match=needle):
             ab_compare(**kwargs)
-    assert worktrees() == before  # the temporary worktree is gone
+    assert worktrees() == before and not list(tmp_path.iterdir())  # the temporary worktree is gone
 
 
 def test_train_refuses_a_non_empty_folder_and_leaves_nothing_half_made(tmp_path, monkeypatch, capsys):
