@@ -1,8 +1,11 @@
-"""`python -m benchmark curves RUN_DIR [--out PNG]`: the learning curve of a training run.
+"""`python -m benchmark curves RUN_DIR [--out PNG]`: the learning curve of a training run;
+`python -m benchmark curves RUN_DIR RUN_DIR ... --out PNG [--labels ...]`: several runs compared.
 
-Drawn only from the run folder's metrics.csv and eval.csv (written by the trainer): TD loss, mean Q,
-the behaviour policy's exploration and return rates over its latest finished episodes, and the
-greedy evaluations. Identical inputs give a byte-identical PNG.
+Drawn only from the run folders' metrics.csv and eval.csv (written by the trainer). One run: TD loss,
+mean Q, the behaviour policy's exploration and return rates over its latest finished episodes, and
+the in-training evaluations. Several runs: their evaluations (validation episodes) side by side, one
+panel per metric and action selection, return and exploration rate against the gradient step, so
+that two recipes can be compared at equal training. Identical inputs give a byte-identical PNG.
 """
 from __future__ import annotations
 
@@ -54,13 +57,73 @@ def plot_run(run_dir: str | Path, out: str | Path | None = None) -> Path:
     return out
 
 
+def _evals(run_dir: Path):
+    """A run's eval.csv (grad_step, exploration_rate, return_rate, episodes, action_selection)."""
+    import pandas as pd
+    path = run_dir / "eval.csv"
+    if not path.is_file():
+        raise FileNotFoundError(f"run_dir={str(run_dir)!r} has no eval.csv (a training run folder that has "
+                                "evaluated at least once)")
+    evals = pd.read_csv(path)
+    if "action_selection" not in evals.columns:  # written before the column existed: greedy
+        evals = evals.assign(action_selection="greedy")
+    return evals
+
+
+def plot_runs(run_dirs, out: str | Path, labels=None) -> Path:
+    """Compare the in-training evaluations of several runs: a 2 x S grid (return and exploration rate,
+    %, against the gradient step; one column per action selection any run evaluated). Returns out."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    run_dirs = [Path(r) for r in run_dirs]
+    labels = list(labels) if labels else [r.name for r in run_dirs]
+    if len(labels) != len(run_dirs):
+        raise ValueError(f"labels: {len(labels)} given for {len(run_dirs)} run folders")
+    evals = [_evals(r) for r in run_dirs]
+    selections = list(dict.fromkeys(s for e in evals for s in e["action_selection"]))
+    plt.rcParams.update({"font.size": 9, "svg.hashsalt": "0"})
+    fig, axes = plt.subplots(2, len(selections), figsize=(5 * len(selections), 6.4), squeeze=False)
+    for label, e in zip(labels, evals):
+        for j, selection in enumerate(selections):
+            part = e[e["action_selection"] == selection]
+            if not len(part):
+                continue
+            n = sorted(set(int(v) for v in part["episodes"]))
+            tag = f"{label} ({'/'.join(map(str, n))} episodes)"
+            axes[0][j].plot(part["grad_step"], 100 * part["return_rate"], "o-", label=tag)
+            axes[1][j].plot(part["grad_step"], 100 * part["exploration_rate"], "o-", label=tag)
+    for j, selection in enumerate(selections):
+        axes[0][j].set_title(f"return rate, {selection}, %")
+        axes[1][j].set_title(f"exploration rate, {selection}, %")
+        axes[0][j].legend(fontsize=7)
+    for ax in axes.flat:
+        ax.set_xlabel("gradient step")
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=90, metadata={"Software": None})
+    plt.close(fig)
+    return out
+
+
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m benchmark curves", description=__doc__)
-    parser.add_argument("run_dir", help="a training run folder (holds metrics.csv)")
-    parser.add_argument("--out", default=None, help="PNG path (default: RUN_DIR/learning_curve.png)")
+    parser = argparse.ArgumentParser(prog="python -m benchmark curves", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("run_dir", nargs="+", help="a training run folder (holds metrics.csv); several: compared")
+    parser.add_argument("--out", default=None, help="PNG path (default with one run: RUN_DIR/learning_curve.png; "
+                                                    "required with several)")
+    parser.add_argument("--labels", nargs="+", default=None, help="one legend label per run (default: folder names)")
     args = parser.parse_args(argv)
+    if len(args.run_dir) > 1 and args.out is None:
+        parser.error("--out is required when several run folders are compared")
     try:
-        print(plot_run(args.run_dir, args.out))
-    except FileNotFoundError as err:
+        if len(args.run_dir) == 1 and not args.labels:
+            print(plot_run(args.run_dir[0], args.out))
+        else:
+            print(plot_runs(args.run_dir, args.out, args.labels))
+    except (FileNotFoundError, ValueError) as err:
         parser.error(str(err))
     return 0

@@ -13,7 +13,7 @@ COMMANDS = {
                              "results/bench"),
     "params": ("suite.train_cli", "trainable-parameter counts of the four map-processing variants"),
     "train": ("suite.train_cli", "train an RTN-Explorer (DDQN) agent"),
-    "curves": ("agents.curves", "draw a training run's learning curve (PNG)"),
+    "curves": ("agents.curves", "draw a training run's learning curve, or compare several runs' (PNG)"),
     "evaluate": ("suite.evaluate_cli", "evaluate a policy on seeded episodes"),
     "replay": ("benchmark.recording", "convert an MCAP recording to Rerun"),
     "recover": ("benchmark.recording", "salvage a truncated MCAP recording"),

@@ -609,6 +609,29 @@ def test_learning_curve_is_drawn_from_the_run_folder(runs, tmp_path):
         curves_main([str(tmp_path)])   # no metrics.csv there
 
 
+def test_learning_curves_of_several_runs_are_compared(runs, tmp_path, capsys):
+    """`python -m benchmark curves A B --out PNG`: the runs' evaluations side by side; bad input named."""
+    import pandas as pd
+
+    from agents.curves import main as curves_main, plot_runs
+
+    ref, _, _ = runs
+    other = tmp_path / "other"
+    other.mkdir()
+    pd.DataFrame({"grad_step": [100, 200], "episodes": [4, 4], "exploration_rate": [0.5, 0.6],
+                  "return_rate": [0.25, 0.5]}).to_csv(other / "eval.csv", index=False)  # no action_selection: greedy
+    a = plot_runs([ref, other], tmp_path / "a.png", labels=["ref", "other"])
+    assert curves_main([str(ref), str(other), "--out", str(tmp_path / "b.png"), "--labels", "ref", "other"]) == 0
+    assert a.read_bytes() == (tmp_path / "b.png").read_bytes() and a.stat().st_size > 10_000
+    for argv, needle in (([str(ref), str(other)], "--out is required"),
+                         ([str(ref), str(other), "--out", str(tmp_path / "c.png"), "--labels", "x"], "labels: 1 given"),
+                         ([str(ref), str(tmp_path), "--out", str(tmp_path / "c.png")], "has no eval.csv")):
+        with pytest.raises(SystemExit):
+            curves_main(argv)
+        assert needle in capsys.readouterr().err
+    assert not (tmp_path / "c.png").exists()
+
+
 def test_a_snapshot_resumes_without_the_replay_file_refilling_it_and_warns(runs, tmp_path, capsys):
     """`python -m agents.checkpoint snapshot` (a run's state as committed under results/runs/): the newest
     training checkpoint without its replay buffer, the record up to its step and how to continue; copied
