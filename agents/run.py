@@ -40,7 +40,7 @@ import torch
 from agents.checkpoint import (POLICY_FORMAT, TRAIN_FORMAT, CheckpointError, check_same_network, checkpoint_paths,
                                file_sha256, latest_checkpoint, load_checkpoint, network_info)
 from agents.config import TrainConfig, config_from_dict, with_overrides
-from agents.run_folder import clear_unstarted_run, default_run_dir, git_info, refuse_existing_run
+from agents.run_folder import RUN_CHANGES, clear_unstarted_run, default_run_dir, git_info, refuse_existing_run
 from agents.trainer import Trainer
 
 __all__ = ["train", "resume", "train_cell", "continue_from_policy", "continued_config", "CONTINUE_EPISODE_OFFSET",
@@ -102,10 +102,6 @@ def resume(run_dir: str | Path, total_gradient_steps: int | None = None, progres
     folder.add_command(f"resumed at gradient step {step} from {path.name}", argv)
     trainer.run()
     return run_dir
-
-
-RUN_CHANGES = ("total_gradient_steps", "device", "threads")
-"""TrainConfig fields a resumed run may change (`resume`'s arguments): how long and where it runs."""
 
 
 def train_cell(cfg: TrainConfig, run_dir: str | Path, progress: bool | None = None, argv=None, keep=(),

@@ -208,6 +208,17 @@ def _fmt(v) -> str:
     return str(v)
 
 
+RUN_CHANGES = ("total_gradient_steps", "device", "threads")
+"""TrainConfig fields a resumed run may change (`agents.run.resume`'s arguments): how long and where it
+runs. A run folder whose config differs from another's only in these holds the same run."""
+
+
+def same_run(train_a: dict, train_b: dict) -> bool:
+    """Whether two config.json "train" sections describe the same run (equal but for RUN_CHANGES)."""
+    strip = lambda t: {k: v for k, v in t.items() if k not in RUN_CHANGES}  # noqa: E731
+    return strip(train_a) == strip(train_b)
+
+
 SNAPSHOT_FILES = ("config.json", "command.txt", "git.json", "metrics.csv", "eval.csv")
 """What `snapshot_run` copies beside the newest training checkpoint."""
 
@@ -218,7 +229,8 @@ def snapshot_run(run_dir: str | Path, out_dir: str | Path) -> tuple[Path, int]:
     its record (`SNAPSHOT_FILES`, the CSV logs up to that step) and README.md (how to continue it: copy
     the folder back and `--resume`; the replay buffer is refilled by the behaviour policy, so the run
     goes on inexactly from there). An out_dir holding an earlier snapshot of the same run (the same
-    config.json "train" section) is replaced; anything else there is refused. Returns (out_dir, step)."""
+    config.json "train" section, but for `RUN_CHANGES`: a run resumed with another thread count is the
+    same run) is replaced; anything else there is refused. Returns (out_dir, step)."""
     run, out = Path(run_dir), Path(out_dir)
     found = checkpoint_paths(run)
     if not (run / "config.json").is_file() or not found:
@@ -227,7 +239,7 @@ def snapshot_run(run_dir: str | Path, out_dir: str | Path) -> tuple[Path, int]:
     train = json.loads((run / "config.json").read_text())["train"]
     if out.exists():
         old = out / "config.json"
-        same = old.is_file() and json.loads(old.read_text()).get("train") == train
+        same = old.is_file() and same_run(json.loads(old.read_text()).get("train") or {}, train)
         if not same:
             raise FileExistsError(f"out_dir={str(out)!r} exists and is not a snapshot of {run}; give a new folder")
         shutil.rmtree(out)

@@ -636,7 +636,8 @@ def test_a_snapshot_resumes_without_the_replay_file_refilling_it_and_warns(runs,
     """`python -m agents.checkpoint snapshot` (a run's state as committed under results/runs/): the newest
     training checkpoint without its replay buffer, the record up to its step and how to continue; copied
     back, it resumes: the buffer is refilled by the behaviour policy, with a warning that the run is no
-    longer exact. A second snapshot replaces the first; a folder holding anything else is refused."""
+    longer exact. A second snapshot replaces the first (also after a resume with other run settings,
+    e.g. threads or steps); a folder holding anything else is refused."""
     import shutil
 
     from agents.checkpoint import main as checkpoint_main
@@ -666,6 +667,10 @@ def test_a_snapshot_resumes_without_the_replay_file_refilling_it_and_warns(runs,
     assert "replay buffer restarts empty" in out.stderr
     assert (copy / "checkpoints" / "ckpt_000000320.pt").is_file()
     assert json.loads((copy / "config.json").read_text())["resumes"][-1]["replay_restored"] is False
+    # resumed with other run settings (here --steps) it is the same run: its snapshot replaces the earlier one
+    assert json.loads((copy / "config.json").read_text())["train"] != json.loads((snap / "config.json").read_text())["train"]
+    assert checkpoint_main(["snapshot", str(copy), str(snap)]) == 0
+    assert sorted(p.name for p in (snap / "checkpoints").iterdir()) == ["ckpt_000000320.pt"]
 
 
 def test_continue_from_a_published_run_continues_its_counters_and_record(runs, tmp_path):
