@@ -25,7 +25,7 @@ def plot_run(run_dir: str | Path, out: str | Path | None = None) -> Path:
     if not metrics_file.is_file():
         raise FileNotFoundError(f"run_dir={str(run_dir)!r} has no metrics.csv (is it a training run folder?)")
     metrics = pd.read_csv(metrics_file)
-    evals = pd.read_csv(run_dir / "eval.csv") if (run_dir / "eval.csv").is_file() else None
+    evals = _evals(run_dir) if (run_dir / "eval.csv").is_file() else None
     out = Path(out) if out is not None else run_dir / "learning_curve.png"
     plt.rcParams.update({"font.size": 9, "svg.hashsalt": "0"})
     fig, axes = plt.subplots(1, 4, figsize=(14, 3.2))
@@ -39,8 +39,6 @@ def plot_run(run_dir: str | Path, out: str | Path | None = None) -> Path:
     axes[2].set_title("behaviour policy (latest episodes), %")
     axes[2].legend()
     if evals is not None and len(evals):
-        if "action_selection" not in evals.columns:  # written before the column existed: greedy
-            evals = evals.assign(action_selection="greedy")
         for i, (selection, part) in enumerate(evals.groupby("action_selection", sort=False)):
             dash = "-" if i == 0 else "--"
             axes[3].plot(part["grad_step"], 100 * part["exploration_rate"], "o" + dash, label=f"exploration, {selection}")
@@ -50,6 +48,12 @@ def plot_run(run_dir: str | Path, out: str | Path | None = None) -> Path:
     for ax in axes:
         ax.set_xlabel("gradient step")
         ax.grid(alpha=0.3)
+    return _save(fig, out)
+
+
+def _save(fig, out: Path) -> Path:
+    """Write `fig` to `out` (byte-identical for identical inputs) and close it."""
+    import matplotlib.pyplot as plt
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=90, metadata={"Software": None})
@@ -101,12 +105,7 @@ def plot_runs(run_dirs, out: str | Path, labels=None) -> Path:
     for ax in axes.flat:
         ax.set_xlabel("gradient step")
         ax.grid(alpha=0.3)
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=90, metadata={"Software": None})
-    plt.close(fig)
-    return out
+    return _save(fig, Path(out))
 
 
 def main(argv=None) -> int:
