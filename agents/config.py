@@ -434,31 +434,23 @@ CPU = with_overrides(
     eval_action_selections=("greedy", "softmax:0.1"),
     stats_window=100,
 )
-"""`cpu`: the recipe for about 1.5 hours on this 2-core CPU (about 1.2-1.4 h with 1 thread at 45-52
-gradient steps/s on a CPU with native bf16; under 1 h with ``--threads 2`` at 62-70/s when nobody else
-uses the machine; the bench runs of docs/speed.md). Differences
-from `paper`, every one of them:
+"""`cpu`: the paper's recipe cut to what a 2-core CPU trains in a few hours (docs/speed.md has the
+measured times per CPU). Differences from `paper`, every one of them:
 
-* total_gradient_steps 200,000 instead of 3,000,000 (15x fewer: what ~1.5 h buys);
+* total_gradient_steps 200,000 instead of 3,000,000 (15x fewer);
 * lr 1e-4 instead of 3e-5 (a larger step for the shorter run);
-* num_envs 32 instead of 1 (one batched forward for the actions of all UAVs of 32 environments:
-  ~10,000 transitions/s collected instead of ~1,000 with one environment);
+* num_envs 32 instead of 1 (one batched forward picks the actions of all UAVs of 32 environments);
 * gradient_steps_per_env_step 0.25 instead of 1: 8 gradient steps per collection step of 32
   environments, so each transition is replayed about 128 x 0.25 / 4 = 8 times (the Atari DQN
   replay ratio) instead of ~32, and the run sees ~800,000 environment steps (~1,900 episodes, i.e.
-  maps) instead of ~200,000 (~500): data is cheap here (collection costs ~6-8 % of the wall clock),
-  gradient steps are not;
-* precision auto: bf16 where it is native (autocast's arithmetic; fp32 master weights, optimizer state
-  and loss), fp32 on CPUs without native bf16 (AVX2 only), channels_last True,
-  fused Adam, fused_update (the same numbers in one C pass after the backward): speed only (see
-  results/bf16_check/ for the bf16-vs-fp32 learning check). compile stays False: on this CPU, eager
-  bf16 was faster than the compiled step (52.2 vs 36.0 gradient steps/s with 1 thread,
-  results/bench/bench-2026-12-16-a13b885.json) and needs no compile time;
-* threads 1: the machine is shared; with 2 OpenMP threads a gradient step is ~1.2-1.4x faster on an
-  idle machine but, as observed during development (not a benchmarked figure), collapses to a few
-  steps/s as soon as another process competes for a core (every parallel region waits for the
-  descheduled thread), while 1 thread keeps most of its speed. Use
-  ``--threads 2`` on a dedicated machine;
+  maps) instead of ~200,000 (~500): data is cheap here, gradient steps are not;
+* precision auto: bf16 where the kernel probe finds it native (autocast's arithmetic; fp32 master
+  weights, optimizer state and loss), fp32 elsewhere; channels_last, fused Adam and fused_update
+  (the same numbers in one C pass after the backward): speed only (results/bf16_check/ holds the
+  bf16-against-fp32 learning check). compile stays False: the eager bf16 step was the faster one
+  (docs/speed.md) and needs no compile time;
+* threads 1: on a shared machine a second OpenMP thread waits for a descheduled core in every
+  parallel region; use ``--threads 2`` on a dedicated machine;
 * run management: checkpoint every 10,000 gradient steps, evaluation of 100 validation episodes every
   25,000 gradient steps, greedy and under Eq. 28 (beta 0.1).
 
