@@ -43,6 +43,8 @@ def plot_run(run_dir: str | Path, out: str | Path | None = None) -> Path:
             dash = "-" if i == 0 else "--"
             axes[3].plot(part["grad_step"], 100 * part["exploration_rate"], "o" + dash, label=f"exploration, {selection}")
             axes[3].plot(part["grad_step"], 100 * part["return_rate"], "s" + dash, label=f"return, {selection}")
+            if part["loops"].notna().any():
+                axes[3].plot(part["grad_step"], _loop_pct(part), "^" + dash, label=f"loops, {selection}")
         axes[3].legend(fontsize=7)
     axes[3].set_title("evaluation (validation episodes), %")
     for ax in axes:
@@ -71,12 +73,20 @@ def _evals(run_dir: Path):
     evals = pd.read_csv(path)
     if "action_selection" not in evals.columns:  # written before the column existed: greedy
         evals = evals.assign(action_selection="greedy")
+    if "loops" not in evals.columns:  # written before loops were counted: not known
+        evals = evals.assign(loops=float("nan"))
     return evals
+
+
+def _loop_pct(part):
+    """Loops as % of the launched UAVs of each evaluation row (NaN where not counted)."""
+    return 100 * part["loops"].astype(float) / part["launched"]
 
 
 def plot_runs(run_dirs, out: str | Path, labels=None) -> Path:
     """Compare the in-training evaluations of several runs: a 2 x S grid (return and exploration rate,
-    %, against the gradient step; one column per action selection any run evaluated). Returns out."""
+    %, against the gradient step; one column per action selection any run evaluated), and a third row,
+    loops as % of the launched UAVs, where any run counted them. Returns out."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -87,8 +97,9 @@ def plot_runs(run_dirs, out: str | Path, labels=None) -> Path:
         raise ValueError(f"labels: {len(labels)} given for {len(run_dirs)} run folders")
     evals = [_evals(r) for r in run_dirs]
     selections = list(dict.fromkeys(s for e in evals for s in e["action_selection"]))
+    rows = 3 if any(e["loops"].notna().any() for e in evals) else 2
     plt.rcParams.update({"font.size": 9, "svg.hashsalt": "0"})
-    fig, axes = plt.subplots(2, len(selections), figsize=(5 * len(selections), 6.4), squeeze=False)
+    fig, axes = plt.subplots(rows, len(selections), figsize=(5 * len(selections), 3.2 * rows), squeeze=False)
     for label, e in zip(labels, evals):
         for j, selection in enumerate(selections):
             part = e[e["action_selection"] == selection]
@@ -98,9 +109,13 @@ def plot_runs(run_dirs, out: str | Path, labels=None) -> Path:
             tag = f"{label} ({'/'.join(map(str, n))} episodes)"
             axes[0][j].plot(part["grad_step"], 100 * part["return_rate"], "o-", label=tag)
             axes[1][j].plot(part["grad_step"], 100 * part["exploration_rate"], "o-", label=tag)
+            if part["loops"].notna().any():
+                axes[2][j].plot(part["grad_step"], _loop_pct(part), "o-", label=tag)
     for j, selection in enumerate(selections):
         axes[0][j].set_title(f"return rate, {selection}, %")
         axes[1][j].set_title(f"exploration rate, {selection}, %")
+        if rows == 3:
+            axes[2][j].set_title(f"loops, {selection}, % of launched UAVs")
         axes[0][j].legend(fontsize=7)
     for ax in axes.flat:
         ax.set_xlabel("gradient step")

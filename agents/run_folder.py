@@ -39,8 +39,10 @@ METRICS_COLUMNS = ("grad_step", "env_steps", "transitions", "episodes", "loss", 
 """metrics.csv: loss and mean_q are means over the gradient steps since the previous row; the three
 episode columns are pooled over the latest `stats_window` finished episodes (return rate = returned /
 launched UAVs, episode_return = mean undiscounted return per UAV); the rates are since the previous row."""
-EVAL_COLUMNS = ("grad_step", "episodes", "exploration_rate", "return_rate", "returned", "launched", "mean_steps",
-                "wall_s", "action_selection")
+EVAL_COLUMNS = ("grad_step", "episodes", "exploration_rate", "return_rate", "returned", "launched", "loops",
+                "mean_steps", "wall_s", "action_selection")
+"""eval.csv, one row per in-training evaluation and action selection (`benchmark.evaluate.evaluate_pooled`):
+loops = the launched UAVs that crashed in a loop (empty in rows written before the column existed)."""
 TIMING_COLUMNS = ("transitions_per_s", "grad_steps_per_s", "wall_s")
 
 

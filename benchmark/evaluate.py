@@ -17,6 +17,7 @@ import numpy as np
 import pandas as pd
 
 from .env import EpisodeSpec, WorldConfig, episode_metrics, observe, reset, sample_episodes, step
+from .failures import Trajectories, crash_records
 from .flags import check_uavs
 from .policy import Policy
 from .stats import bootstrap_mean_ci, wilson_ci
@@ -104,19 +105,23 @@ def evaluate_pooled(policy: Policy, config: WorldConfig, difficulty, episodes: i
                     num_uavs: int | None = None, max_envs: int = 100) -> dict:
     """Run episodes 0..episodes-1 of seed stream `seed` with `policy` (`run_episodes`, in batches of at
     most `max_envs`); metrics pooled over all of them: mean exploration rate, return rate = returned /
-    launched UAVs, mean steps. num_uavs None: each episode's team size from the stream (the trainer's
-    validation evaluation)."""
-    expl, returned, launched, steps = [], 0, 0, []
+    launched UAVs, mean steps, and loops: the crashed UAVs that `benchmark.failures` calls a loop (their
+    last >= 30 steps within <= 8 cells, begun with the energy to get home). num_uavs None: each
+    episode's team size from the stream (the trainer's validation evaluation)."""
+    expl, returned, launched, steps, loops = [], 0, 0, [], 0
     for start in range(0, episodes, max_envs):
         ids = np.arange(start, min(start + max_envs, episodes))
-        _, m = run_episodes(policy, sample_episodes(seed, ids, config, difficulty, num_uavs=num_uavs), config)
+        traj = Trajectories()
+        _, m = run_episodes(policy, sample_episodes(seed, ids, config, difficulty, num_uavs=num_uavs), config,
+                            recorder=traj)
         expl.extend(m["exploration_rate"].tolist())
         returned += int(m["returned"].sum())
         launched += int(m["launched"].sum())
         steps.extend(m["steps"].tolist())
+        loops += int((crash_records(traj)["cause"] == "loop").sum())
     return {"episodes": episodes, "exploration_rate": float(np.mean(expl)) if expl else float("nan"),
             "return_rate": returned / launched if launched else float("nan"), "returned": returned,
-            "launched": launched, "mean_steps": float(np.mean(steps)) if steps else float("nan")}
+            "launched": launched, "loops": loops, "mean_steps": float(np.mean(steps)) if steps else float("nan")}
 
 
 def max_steps(config: WorldConfig) -> int:

@@ -82,6 +82,16 @@ def test_hovering_uavs_all_crash_in_a_one_cell_loop():
     assert table["return %"].tolist() == [0.0, 0.0] and isinstance(table, pd.DataFrame)
 
 
+def test_the_pooled_evaluation_counts_loops_as_the_failure_analysis_does():
+    """evaluate_pooled (the trainer's in-training evaluation) reports the crashed UAVs that `classify`
+    calls a loop: every hovering UAV, at team sizes drawn from the stream, in batches of 2."""
+    from benchmark.evaluate import evaluate_pooled
+
+    cfg = world_preset("tight")
+    res = evaluate_pooled(Hover(), cfg, (1, 1), 3, seed=0, max_envs=2)
+    assert res["returned"] == 0 and res["launched"] >= 6 and res["loops"] == res["launched"]
+
+
 def test_cli_writes_its_files_and_refuses_to_overwrite(tmp_path, capsys):
     from suite.failures_cli import main_failures
 

@@ -623,6 +623,10 @@ def test_learning_curves_of_several_runs_are_compared(runs, tmp_path, capsys):
     a = plot_runs([ref, other], tmp_path / "a.png", labels=["ref", "other"])
     assert curves_main([str(ref), str(other), "--out", str(tmp_path / "b.png"), "--labels", "ref", "other"]) == 0
     assert a.read_bytes() == (tmp_path / "b.png").read_bytes() and a.stat().st_size > 10_000
+    # a third row of panels, loops, only where a run counted them (ref's trainer did, other's file has none)
+    assert all(r["loops"].isdigit() for r in _rows(ref / "eval.csv"))
+    height = lambda png: int.from_bytes(png.read_bytes()[20:24], "big")  # the PNG header's IHDR height
+    assert height(a) == 3 * height(plot_runs([other], tmp_path / "d.png")) // 2
     for argv, needle in (([str(ref), str(other)], "--out is required"),
                          ([str(ref), str(other), "--out", str(tmp_path / "c.png"), "--labels", "x"], "labels: 1 given"),
                          ([str(ref), str(tmp_path), "--out", str(tmp_path / "c.png")], "has no eval.csv")):
@@ -912,6 +916,7 @@ def test_in_training_evaluation_runs_each_action_selection_on_the_validation_str
     _append_csv(old, EVAL_COLUMNS, {**first, "grad_step": 200})
     rows = _rows(old)
     assert list(rows[0]) == list(EVAL_COLUMNS) and [r["action_selection"] for r in rows] == ["greedy", "greedy"]
+    assert [r["loops"] for r in rows] == ["", str(first["loops"])]  # not counted before the column existed
     with pytest.raises(ValueError, match="eval_action_selections"):
         make_config("smoke", eval_action_selections=("argmax",))
 
