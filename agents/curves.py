@@ -5,7 +5,8 @@ Drawn only from the run folders' metrics.csv and eval.csv (written by the traine
 mean Q, the behaviour policy's exploration and return rates over its latest finished episodes, and
 the in-training evaluations. Several runs: their evaluations (validation episodes) side by side, one
 panel per metric and action selection, return and exploration rate against the gradient step, so
-that two recipes can be compared at equal training. Identical inputs give a byte-identical PNG.
+that two recipes can be compared at equal training; where a run's evaluations counted loops (the
+failure analysis's definition), a third row shows them as % of the launched UAVs. Identical inputs give a byte-identical PNG.
 """
 from __future__ import annotations
 
@@ -64,7 +65,8 @@ def _save(fig, out: Path) -> Path:
 
 
 def _evals(run_dir: Path):
-    """A run's eval.csv (grad_step, exploration_rate, return_rate, episodes, action_selection)."""
+    """A run's eval.csv (grad_step, exploration_rate, return_rate, episodes, launched, loops, action_selection);
+    loops is NaN in rows written before they were counted."""
     import pandas as pd
     path = run_dir / "eval.csv"
     if not path.is_file():

@@ -26,6 +26,8 @@
 #   make train-fig-energy              train RTN-Explorer at the tight budget (world tight, energy 150-200), PRESET=cpu
 #   make train-fig-energy-anneal       the sweep's tight agent: that run continued with cpu_anneal's last 20,000
 #                                      gradient steps -> results/checkpoints/cpu_anneal/energy/tight/
+#   make train-fig-energy-constant     cpu_anneal from scratch in the tight world with the constant penalty
+#                                      -> results/checkpoints/cpu_anneal/energy/tight_constant/
 #   make leaderboard                   README.md's leaderboard: evaluate every missing cell of results/leaderboard/rows.json
 #                                      (100 episodes of seed 0 at 2-6 UAVs, paper and tight worlds) into
 #                                      results/leaderboard/<world>/<row>.csv, then rewrite the README's table from
@@ -59,15 +61,16 @@ PF_README = $(if $(filter results,$(RESULTS)),$(PF) readme --results $(RESULTS),
 # newest checkpoint, what `--policy rtn --checkpoint` loads) and its run record beside it: run.json (the
 # run's config.json: preset, budget), metrics.csv, eval.csv, command.txt, git.json, checkpoints_at_stop.txt
 # and learning_curve.png (agents.checkpoint publish_run).
-PF_TRAIN = $(PYTHON) -m benchmark train --preset $(PRESET)
 PF_PUBLISH = $(PYTHON) -m agents.checkpoint publish $(1) $(2) --dtype $(3)
 
-# $(call pf_agent,EXPERIMENT,ENTRY,VARIANT,PENALTY,D_M D_T,DTYPE[,EXTRA TRAIN FLAGS]): the rule that makes one
-# checkpoint. Order-only on $(STAMP): reinstalling the venv never retrains. A killed run is resumed, a
-# finished one only published (--resume-if-started: agents.run.train_cell, the sweep's way too).
+# $(call pf_agent,EXPERIMENT,ENTRY,VARIANT,PENALTY,D_M D_T,DTYPE[,EXTRA TRAIN FLAGS[,PRESET]]): the rule that
+# makes one checkpoint (PRESET: default $(PRESET)). Order-only on $(STAMP): reinstalling the venv never retrains.
+# A killed run is resumed, a finished one only published (--resume-if-started: agents.run.train_cell, the
+# sweep's way too).
 define pf_agent
 $(RESULTS)/checkpoints/$(1)/$(2)/agent.pt: | $(STAMP)
-	$(PF_TRAIN) --variant $(3) --penalty $(4) --difficulty $(5) --out $(RUNS)/$(1)/$(2) --resume-if-started $(7)
+	$(PYTHON) -m benchmark train --preset $(or $(8),$(PRESET)) --variant $(3) --penalty $(4) --difficulty $(5) \
+		--out $(RUNS)/$(1)/$(2) --resume-if-started $(7)
 	$$(call PF_PUBLISH,$(RUNS)/$(1)/$(2),$$(@D),$(6))
 endef
 
@@ -109,9 +112,12 @@ train-table2-anneal: $(foreach v,none global_local no_action_mask,$(RESULTS)/che
 $(eval $(call pf_agent,energy,tight,global_local+centering,shortest_path,1 1,fp32,--world tight))
 $(eval $(call pf_continue,energy,tight,$(ANNEAL)))
 train-fig-energy-anneal: $(RESULTS)/checkpoints/$(ANNEAL)/energy/tight/agent.pt
+# The constant penalty where the budget binds: cpu_anneal from scratch in the tight world (results/energy/README.md).
+$(eval $(call pf_agent,$(ANNEAL)/energy,tight_constant,global_local+centering,constant,1 1,fp32,--world tight --seed 0,$(ANNEAL)))
+train-fig-energy-constant: $(RESULTS)/checkpoints/$(ANNEAL)/energy/tight_constant/agent.pt
 
 .PHONY: table2 fig3 fig4 fig5 fig3_tight fig4_tight fig3-5 reproduce headline results-index thresholds check-thresholds train-table2 train-fig4 train-fig5 \
-	fig-energy train-fig-energy train-fig-energy-anneal leaderboard train-fig4-anneal train-fig5-anneal train-table2-anneal
+	fig-energy train-fig-energy train-fig-energy-anneal train-fig-energy-constant leaderboard train-fig4-anneal train-fig5-anneal train-table2-anneal
 
 train-table2: $(STAMP) $(foreach v,$(PF_TABLE2_AGENTS) no_action_mask,$(RESULTS)/checkpoints/table2/$(v)/agent.pt)
 train-fig4: $(STAMP) $(PF_RTN) $(foreach p,$(PF_FIG4_AGENTS),$(RESULTS)/checkpoints/fig4/$(p)/agent.pt)

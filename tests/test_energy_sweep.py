@@ -24,7 +24,8 @@ from paper_figures.experiments import REPO
 
 RTN = "checkpoints/cpu_anneal/s0/agent.pt"
 BUDGETS = (5, 15)
-ENTRIES = ("rtn", "rtn@softmax0.1", "rtn_tight", "rtn_tight@softmax0.1", "half_energy_return",
+UNTRAINED = ("rtn_tight", "rtn_tight@softmax0.1", "rtn_tight_constant", "rtn_tight_constant@softmax0.1")
+ENTRIES = ("rtn", "rtn@softmax0.1", *UNTRAINED, "half_energy_return",
            "half_energy_return@softmax0.1", "map_aware", "frontier", "random")
 
 
@@ -37,7 +38,7 @@ def tiny_spec(path: Path, **changes) -> Path:
 
 
 def with_rtn(results: Path) -> None:
-    """The published RTN-Explorer under a tmp results folder (the tight-budget agent stays missing)."""
+    """The published RTN-Explorer under a tmp results folder (the tight-budget agents stay missing)."""
     dst = results / RTN
     dst.parent.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(REPO / "results" / RTN, dst)
@@ -104,9 +105,10 @@ def test_the_sweep_writes_every_cell_and_lists_the_untrained_agent(sweep):
     assert list(df.columns) == list(SWEEP_COLUMNS)
     assert list(dict.fromkeys(df.entry)) == list(ENTRIES) and len(df) == len(ENTRIES) * len(BUDGETS)
     ok = df[df.status == "ok"]
-    assert set(df[df.status != "ok"].entry) == {"rtn_tight", "rtn_tight@softmax0.1"}
-    assert set(df[df.entry == "rtn_tight"].status) == {"not trained yet"}
+    assert set(df[df.status != "ok"].entry) == set(UNTRAINED)
+    assert set(df[df.entry.isin(UNTRAINED)].status) == {"not trained yet"}
     assert "make train-fig-energy-anneal" in df[df.entry == "rtn_tight"].detail.iloc[0]
+    assert "make train-fig-energy-constant" in df[df.entry == "rtn_tight_constant"].detail.iloc[0]
     assert (ok.episodes == 2).all() and (ok.launched == 4).all() and set(ok.seed) == {0}
     assert set(zip(ok.budget_lo, ok.budget_hi)) == {(5, 55), (15, 65)}
     assert ok[["exploration_pct", "return_pct"]].notna().all().all()
@@ -116,7 +118,7 @@ def test_the_sweep_writes_every_cell_and_lists_the_untrained_agent(sweep):
     assert set(df.command) == {f"python -m paper_figures energy-sweep --budgets 5 15 --uavs 2 --episodes 2 "
                                f"--seed 0 --results {results}"}
     missing = json.loads((results / "energy" / "missing.json").read_text())["missing"]
-    assert [m["entry"] for m in missing] == ["rtn_tight", "rtn_tight@softmax0.1"]
+    assert [m["entry"] for m in missing] == list(UNTRAINED)
     # the per-episode table of an entry matches its summary row
     ep = pd.read_csv(results / "energy" / "episodes" / "frontier.csv")
     cell = ep[ep.budget_lo == 15]
@@ -168,7 +170,7 @@ def test_reuse_keeps_matching_tables_and_rewrites_the_same_summary(sweep, capsys
     before = summary_path(results).read_bytes()
     capsys.readouterr()
     assert main(["energy-sweep", "--spec", str(spec), "--results", str(results), "--reuse"]) == 0
-    assert "evaluated 0, reused 7, missing 2" in capsys.readouterr().out
+    assert f"evaluated 0, reused 7, missing {len(UNTRAINED)}" in capsys.readouterr().out
     assert summary_path(results).read_bytes() == before
     # other settings make the saved tables stale: shown as such, never mixed into the rows
     assert main(["energy-sweep", "--spec", str(spec), "--results", str(results), "--reuse", "--episodes", "1",

@@ -83,8 +83,12 @@ def test_registry_matches_the_paper():
     reg = load_registry()
     assert list(reg) == ["table2", "fig3", "fig4", "fig5", "headline", "fig3_tight", "fig4_tight"]
     # ours: Fig. 3 and Fig. 4 where energy binds, the same entries and claims without the paper's cells;
-    # Fig. 3's twin adds the agent trained there (and return on half energy around it) before the baselines
-    for name, own in (("fig3", ["rtn_tight", "half_energy_return_tight"]), ("fig4", [])):
+    # Fig. 3's twin adds the agent trained there (and return on half energy around it) before the baselines,
+    # Fig. 4's the agents trained there with the shortest-path and the constant penalty
+    tight_agents = {"rtn_tight": "tight", "half_energy_return_tight": "tight", "shortest_path_tight": "tight",
+                    "constant_tight": "tight_constant"}
+    for name, own in (("fig3", ["rtn_tight", "half_energy_return_tight"]),
+                      ("fig4", ["shortest_path_tight", "constant_tight"])):
         tight = reg[f"{name}_tight"]
         assert (tight.world, tight.like, tight.figure, tight.claims) == ("tight", name, f"{name}_tight", reg[name].claims)
         kept = [e for e in tight.entries if e.name.split("@")[0] not in own]
@@ -92,8 +96,11 @@ def test_registry_matches_the_paper():
         assert all(e.paper is None for e in tight.entries)
         added = [e for e in tight.entries if e.name.split("@")[0] in own]
         assert len(added) == 2 * len(own) and all(e.trained_world == "tight" for e in added)
-        assert all(e.checkpoint == "results/checkpoints/cpu_anneal/energy/tight/agent.pt" for e in added)
+        assert all(e.checkpoint == f"results/checkpoints/cpu_anneal/energy/{tight_agents[e.name.split('@')[0]]}/agent.pt"
+                   for e in added)
         assert [e.is_baseline for e in tight.entries][-2:] == [True, True]
+    assert [e.penalty for e in reg["fig4_tight"].entries if e.name in ("shortest_path_tight", "constant_tight")] == [
+        "shortest_path", "constant"]
     t2 = reg["table2"]
     # the headline: the three training seeds of `make headline`, tabulated from the sweep's evaluation,
     # beside the paper's Table 2 row of RTN-Explorer
@@ -507,9 +514,10 @@ def test_makefile_trains_every_registry_agent(tmp_path):
             if e.needs_checkpoint and e.action_selection == "greedy":  # its soft-max twin shares the checkpoint
                 by_target.setdefault(e.train_target, []).append(e)
     assert set(by_target) <= {"headline", "train-table2", "train-fig4", "train-fig5", "train-table2-anneal",
-                              "train-fig4-anneal", "train-fig5-anneal", "train-fig-energy-anneal"}
+                              "train-fig4-anneal", "train-fig5-anneal", "train-fig-energy-anneal",
+                              "train-fig-energy-constant"}
     for target in ("train-table2", "train-fig4", "train-fig5", "train-table2-anneal", "train-fig4-anneal",
-                   "train-fig5-anneal", "train-fig-energy-anneal"):
+                   "train-fig5-anneal", "train-fig-energy-anneal", "train-fig-energy-constant"):
         dry = subprocess.run(["make", "-n", "-f", str(top), "-C", str(tmp_path), target, "RESULTS=results"],
                              capture_output=True, text=True, check=True).stdout
         for e in by_target.get(target, []):
@@ -526,11 +534,13 @@ def test_makefile_trains_every_registry_agent(tmp_path):
                     target, e.name)
             elif e.train:  # the entry that owns the checkpoint: trained with its registry arguments
                 d = " ".join(map(str, e.train["difficulty"]))
+                extra = "".join(f" --{k} {e.train[k]}" for k in ("world", "seed") if k in e.train)
                 sets = "".join(f" --set {kv}" for kv in e.train.get("set", []))
-                cmd = (f"--variant {e.train['variant']} --penalty {e.train['penalty']} --difficulty {d} "
-                       f"--out runs/{e.experiment}/{e.name} --resume-if-started{sets}")
+                cmd = (f"--preset {e.train.get('preset', 'cpu')} --variant {e.train['variant']} "
+                       f"--penalty {e.train['penalty']} --difficulty {d} --out {run} --resume-if-started{extra}{sets}")
                 # the whole command, no more: trained, resumed or left as it is by agents.run.train_cell
-                assert any(line.rstrip().endswith(cmd) for line in dry.splitlines()), (target, e.name)
+                assert any(" ".join(line.split()).endswith(cmd) for line in dry.replace("\\\n", " ").splitlines()), (
+                    target, e.name)
     dry = subprocess.run(["make", "-n", "-f", str(top), "-C", str(tmp_path), "table2", "EPISODES=7", "RECORD=1"],
                          capture_output=True, text=True, check=True).stdout
     want = "paper_figures evaluate --episodes 7 --seed 0 --threads 1 --jobs 2 --results results --progress --record table2"
