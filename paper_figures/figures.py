@@ -28,7 +28,8 @@ RC = {
 }
 PNG_METADATA = {"Software": None}
 PDF_METADATA = {"CreationDate": None, "ModDate": None, "Creator": None, "Producer": None}
-PALETTE = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf")
+PALETTE = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf",
+           "#bcbd22", "#6a3d9a", "#b15928", "#1b9e77")  # tab10 without its greys, then four more
 BASELINE_COLORS = {"frontier": "#555555", "random": "#b0b0b0"}
 CLAIM_COLOR = "#8b0000"
 METRIC_LABELS = {"exploration_rate": "Exploration rate (%)", "return_rate": "Return rate (%)"}
