@@ -102,22 +102,24 @@ def plot_runs(run_dirs, out: str | Path, labels=None) -> Path:
     rows = 3 if any(e["loops"].notna().any() for e in evals) else 2
     plt.rcParams.update({"font.size": 9, "svg.hashsalt": "0"})
     fig, axes = plt.subplots(rows, len(selections), figsize=(5 * len(selections), 3.2 * rows), squeeze=False)
-    for label, e in zip(labels, evals):
+    for i, (label, e) in enumerate(zip(labels, evals)):
+        color = f"C{i % 10}"  # one colour per run in every panel, also where an earlier run has no loops
         for j, selection in enumerate(selections):
             part = e[e["action_selection"] == selection]
             if not len(part):
                 continue
             n = sorted(set(int(v) for v in part["episodes"]))
             tag = f"{label} ({'/'.join(map(str, n))} episodes)"
-            axes[0][j].plot(part["grad_step"], 100 * part["return_rate"], "o-", label=tag)
-            axes[1][j].plot(part["grad_step"], 100 * part["exploration_rate"], "o-", label=tag)
+            axes[0][j].plot(part["grad_step"], 100 * part["return_rate"], "o-", color=color, label=tag)
+            axes[1][j].plot(part["grad_step"], 100 * part["exploration_rate"], "o-", color=color, label=tag)
             if part["loops"].notna().any():
-                axes[2][j].plot(part["grad_step"], _loop_pct(part), "o-", label=tag)
+                axes[2][j].plot(part["grad_step"], _loop_pct(part), "o-", color=color, label=tag)
     for j, selection in enumerate(selections):
         axes[0][j].set_title(f"return rate, {selection}, %")
         axes[1][j].set_title(f"exploration rate, {selection}, %")
         if rows == 3:
             axes[2][j].set_title(f"loops, {selection}, % of launched UAVs")
+            axes[2][j].legend(fontsize=7)
         axes[0][j].legend(fontsize=7)
     for ax in axes.flat:
         ax.set_xlabel("gradient step")
