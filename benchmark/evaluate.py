@@ -2,8 +2,9 @@
 
 Episode i of stream `seed` is the same map, starts and energies for every policy (and, for a fixed
 index, for every UAV count: `sample_episodes` with a fixed `num_uavs`). Episodes run in batches
-through the vectorised core with no auto-reset: reset a batch, `policy.begin(state, all envs)`, then
-observe -> act -> step until every episode of the batch is done.
+(UAV counts share them unless a recorder is given) through the vectorised core with no auto-reset:
+reset a batch, `policy.begin(state, all envs)`, then observe -> act -> step until every episode of
+the batch is done.
 
 This module takes a Policy object and never imports agents/ or baselines/; `suite.registry` builds
 policies from names and `suite.evaluate_cli` is `python -m benchmark evaluate`. Its speed is timed by
@@ -16,7 +17,7 @@ import sys
 import numpy as np
 import pandas as pd
 
-from .env import EpisodeSpec, WorldConfig, episode_metrics, observe, reset, sample_episodes, step
+from .env import Episodes, EpisodeSpec, WorldConfig, episode_metrics, observe, reset, sample_episodes, step
 from .failures import Trajectories, crash_records
 from .flags import check_uavs
 from .policy import Policy
@@ -151,6 +152,27 @@ def _check_uavs(uavs, max_uavs: int) -> tuple[int, ...]:
     return counts
 
 
+def _pooled_batches(counts, episodes: int, batch_size: int) -> list[list[tuple[int, np.ndarray]]]:
+    """Episodes 0..episodes-1 at every UAV count of `counts`, in order, cut into batches of at most
+    `batch_size` episodes: each batch a list of (UAV count, episode ids)."""
+    pairs = [(n, i) for n in counts for i in range(episodes)]
+    batches = []
+    for lo in range(0, len(pairs), batch_size):
+        chunk = pairs[lo:lo + batch_size]
+        batches.append([(n, np.array([i for m, i in chunk if m == n], dtype=np.int64))
+                        for n in dict.fromkeys(m for m, _ in chunk)])
+    return batches
+
+
+def _run_batch(policy: Policy, seed: int, batch, config: WorldConfig, difficulty, recorder, bar) -> pd.DataFrame:
+    """Per-episode metrics (episode, uavs, METRIC_COLUMNS) of one batch [(UAV count, episode ids), ...] run together."""
+    episodes = Episodes.concat(sample_episodes(seed, ids, config, difficulty, num_uavs=n) for n, ids in batch)
+    _, metrics = run_episodes(policy, episodes, config, recorder=recorder, bar=bar)
+    frame = pd.DataFrame({"episode": episodes.ids, **{k: metrics[k] for k in METRIC_COLUMNS}})
+    frame["uavs"] = np.concatenate([np.full(len(ids), n, dtype=np.int64) for n, ids in batch])
+    return frame
+
+
 def evaluate(policy: Policy, *, spec: EpisodeSpec | None = None, uavs=(2, 3, 4, 5, 6), episodes: int = 100,
              seed: int = 0, difficulty=None, world=None, penalty: str | None = None, batch_size: int = 256,
              recorder=None, progress: bool = True) -> pd.DataFrame:
@@ -160,6 +182,8 @@ def evaluate(policy: Policy, *, spec: EpisodeSpec | None = None, uavs=(2, 3, 4, 
     when given, replace its entries, and world may be a WorldConfig (a custom world). recorder: None,
     an object with the begin/step/end hooks (used for every UAV count; the caller closes it), or a
     factory `recorder(uavs, metadata) -> object` called per UAV count (its object is closed here).
+    batch_size: episodes run together; without a recorder they mix UAV counts (a policy's episodes do
+    not depend on which others ran beside them, so the rows are those of one count at a time).
     """
     spec, world_name, config = _episode_world(spec, world, penalty, difficulty)
     counts = _check_uavs(uavs, config.max_uavs)
@@ -177,22 +201,22 @@ def evaluate(policy: Policy, *, spec: EpisodeSpec | None = None, uavs=(2, 3, 4, 
     frames = []
     bar = _progress_bar(len(counts) * int(episodes) * max_steps(config), f"evaluate {name}", progress)
     try:
-        for n in counts:
-            rec, own = recorder, False
-            if recorder is not None and not hasattr(recorder, "begin"):
-                rec = recorder(n, {**meta, "policy": info, "uavs": n, "episodes": int(episodes), "config": config})
-                own = True
-            try:
-                for lo in range(0, int(episodes), int(batch_size)):
-                    ids = np.arange(lo, min(lo + int(batch_size), int(episodes)))
-                    _, metrics = run_episodes(policy, sample_episodes(seed, ids, config, d, num_uavs=n), config,
-                                              recorder=rec, bar=bar)
-                    frame = pd.DataFrame({"episode": ids, **{k: metrics[k] for k in METRIC_COLUMNS}})
-                    frame["uavs"] = n
-                    frames.append(frame)
-            finally:
-                if own:
-                    rec.close()
+        if recorder is None:  # UAV counts share batches: fewer, wider policy calls, the same episodes
+            for batch in _pooled_batches(counts, int(episodes), int(batch_size)):
+                frames.append(_run_batch(policy, seed, batch, config, d, None, bar))
+        else:
+            for n in counts:
+                rec, own = recorder, False
+                if not hasattr(recorder, "begin"):
+                    rec = recorder(n, {**meta, "policy": info, "uavs": n, "episodes": int(episodes), "config": config})
+                    own = True
+                try:
+                    for lo in range(0, int(episodes), int(batch_size)):
+                        ids = np.arange(lo, min(lo + int(batch_size), int(episodes)))
+                        frames.append(_run_batch(policy, seed, [(n, ids)], config, d, rec, bar))
+                finally:
+                    if own:
+                        rec.close()
     finally:
         bar.close()
     df = pd.concat(frames, ignore_index=True)

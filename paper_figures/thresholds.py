@@ -179,9 +179,9 @@ def _table(rows, columns) -> str:
 
 def _evaluate_jobs(jobs: list[dict], seeds, results, *, n_ci: int, device: str, progress: bool, threads,
                    workers: int) -> dict:
-    """{(job index, seed): per-episode table of the job's UAV counts}. With workers > 1 a learned policy's
-    UAV counts are separate tasks (no policy's episodes depend on what ran before); a baseline's
-    counts, cheap, stay one task."""
+    """{(job index, seed): per-episode table of the job's UAV counts}. One task per (job, seed): its UAV
+    counts share batches (`benchmark.evaluate.evaluate`), which with n_ci episodes per count is about
+    twice as fast as one task per count; with workers > 1 the tasks spread over worker processes."""
     def describe(entry, uavs, s):
         return (f"{entry.policy} (penalty {entry.penalty}, difficulty [{entry.difficulty_text}]"
                 f"{', ' + entry.checkpoint if entry.needs_checkpoint else ''}) on {n_ci} episodes x UAVs "
@@ -190,11 +190,9 @@ def _evaluate_jobs(jobs: list[dict], seeds, results, *, n_ci: int, device: str, 
     tasks = []
     for i, job in enumerate(jobs):
         uavs = sorted(job["uavs"])
-        for s in seeds:
-            if workers > 1 and job["entry"].needs_checkpoint:
-                tasks += [(i, s, (n,)) for n in sorted(uavs, reverse=True)]
-            else:
-                tasks.append((i, s, tuple(uavs)))
+        tasks += [(i, s, tuple(uavs)) for s in seeds]
+    # the learned policies' tasks, the longest, go first
+    tasks.sort(key=lambda t: not jobs[t[0]]["entry"].needs_checkpoint)
     parts: dict[tuple, list] = {}
     if workers <= 1:
         for i, s, counts in tasks:

@@ -119,10 +119,16 @@ def test_every_policy_gets_the_same_episode_starts():
         for x, y in zip(a, b):
             np.testing.assert_array_equal(x, y)
     # A fixed index keeps its map and energies across UAV counts; the smaller team is a prefix.
-    three, five = spies[0].starts[0], spies[0].starts[2]
-    np.testing.assert_array_equal(three[0], five[0])
-    np.testing.assert_array_equal(three[2][:, :3], five[2][:, :3])
-    np.testing.assert_array_equal(three[3][:, :3], five[3][:, :3])
+    seen = {}
+    for obstacles, _, position, energy, present, ids in spies[0].starts:
+        for e in range(len(ids)):
+            seen[int(present[e].sum()), int(ids[e])] = (obstacles[e], position[e], energy[e])
+    assert sorted(seen) == [(n, i) for n in (3, 5) for i in range(3)]
+    for i in range(3):
+        three, five = seen[3, i], seen[5, i]
+        np.testing.assert_array_equal(three[0], five[0])
+        np.testing.assert_array_equal(three[1][:3], five[1][:3])
+        np.testing.assert_array_equal(three[2][:3], five[2][:3])
 
 
 def test_recorder_factory_is_called_per_uav_count_and_closed():
@@ -356,3 +362,24 @@ def test_progress_counts_episode_steps_to_exactly_the_total_and_logs_lines(monke
     log.close()
     err = capsys.readouterr().err
     assert "evaluate x" in err and "100/100" in err and "\r" not in err
+
+
+def test_uav_counts_share_batches_in_order():
+    """Episodes 0..2 at 3 and at 5 UAVs in batches of 2: the second batch holds one of each count."""
+    from benchmark.evaluate import _pooled_batches
+    got = [[(n, ids.tolist()) for n, ids in batch] for batch in _pooled_batches((3, 5), 3, 2)]
+    assert got == [[(3, [0, 1])], [(3, [2]), (5, [0])], [(5, [1, 2])]]
+    assert [[(n, ids.tolist()) for n, ids in b] for b in _pooled_batches((2,), 2, 256)] == [[(2, [0, 1])]]
+
+
+def test_episodes_concat_keeps_every_episode_in_order():
+    from benchmark.env import WorldConfig, sample_episodes
+    from benchmark.env.maps import Episodes
+    cfg = WorldConfig()
+    a, b = sample_episodes(4, [0, 1], cfg, num_uavs=2), sample_episodes(4, [1], cfg, num_uavs=5)
+    both = Episodes.concat([a, b])
+    assert len(both) == 3 and both.ids.tolist() == [0, 1, 1] and both.num_uavs.tolist() == [2, 2, 5]
+    np.testing.assert_array_equal(both.obstacles[1], both.obstacles[2])
+    np.testing.assert_array_equal(both.energies[2], b.energies[0])
+    with pytest.raises(ValueError, match="at least one batch"):
+        Episodes.concat([])

@@ -4,7 +4,7 @@ Maps are boolean arrays indexed [y, x]; cells and positions are (x, y).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from functools import lru_cache
 
 import numpy as np
@@ -281,6 +281,14 @@ class Episodes:
                    starts=starts, energies=energies,
                    num_uavs=np.array([sc.num_uavs for sc in scenarios], dtype=np.int64),
                    ids=np.zeros(k, dtype=np.int64) if ids is None else np.asarray(ids, dtype=np.int64))
+
+    @classmethod
+    def concat(cls, batches) -> "Episodes":
+        """One batch of every episode of `batches` (each an `Episodes` of one map size and UAV slots), in order."""
+        batches = list(batches)
+        if not batches:
+            raise ValueError("at least one batch is needed")
+        return cls(**{f.name: np.concatenate([getattr(b, f.name) for b in batches]) for f in fields(cls)})
 
     def scenario(self, i: int) -> Scenario:
         """Episode i as a validated `Scenario`."""
