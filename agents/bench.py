@@ -68,21 +68,23 @@ def _steps_per_s(t, steps: int) -> float:
 
 
 def train_speed(precision: str, compile: bool, steps: int = 100, repeats: int = 3, batch_size: int = 128,
-                **overrides) -> dict:
+                warmup: int = 10, **overrides) -> dict:
     """Gradient steps per second of RTN-Explorer (the trainer's gradient_step) in one numeric mode,
-    otherwise with the `cpu` preset's settings (channels-last, fused Adam, its thread count)."""
+    otherwise with the `cpu` preset's settings (channels-last, fused Adam, its thread count); timed
+    after one first call (the compile, if any) and `warmup` untimed steps."""
     import torch
 
     if compile:
         torch._dynamo.reset()  # one compiled trainer at a time (a second instance would recompile)
     t = _speed_trainer(precision=precision, compile=compile, batch_size=batch_size, **overrides)
     first = 1 / _steps_per_s(t, 1)  # the compile happens here
-    _steps_per_s(t, 10)
+    _steps_per_s(t, warmup)
     rates = [_steps_per_s(t, steps) for _ in range(repeats)]
     return {"steps_per_s": statistics.median(rates), "best_steps_per_s": max(rates), "first_call_s": first}
 
 
-def interleaved_train_speeds(modes: dict[str, dict], steps: int = 50, rounds: int = 5) -> dict[str, dict]:
+def interleaved_train_speeds(modes: dict[str, dict], steps: int = 50, rounds: int = 5,
+                             warmup: int = 10) -> dict[str, dict]:
     """`train_speed` for several eager modes at once: one trainer per mode (`modes`: name ->
     `TrainConfig` overrides of the cpu preset), then `rounds` rounds that time `steps` gradient
     steps of each in turn, so that the host's drift (this machine is shared) reaches every mode
@@ -90,7 +92,7 @@ def interleaved_train_speeds(modes: dict[str, dict], steps: int = 50, rounds: in
     trainers = {}
     for name, overrides in modes.items():
         trainers[name] = _speed_trainer(**{"compile": False, **overrides})
-        _steps_per_s(trainers[name], 10)  # warm-up
+        _steps_per_s(trainers[name], warmup)
     runs: dict[str, list[float]] = {name: [] for name in modes}
     for _ in range(rounds):
         for name, t in trainers.items():
@@ -154,7 +156,8 @@ def section(args) -> dict:
         other = "fp32" if precision == "bf16" else "bf16"
         eager[f"{other}_eager"] = {"precision": other}
     rounds = 2 if quick else max(5, repeats)
-    inter = interleaved_train_speeds(eager, steps=10 if quick else 50, rounds=rounds)
+    warmup = 1 if quick else 10  # quick tests the plumbing; its figures are not speeds to quote
+    inter = interleaved_train_speeds(eager, steps=10 if quick else 50, rounds=rounds, warmup=warmup)
     by_mode = {name: r["steps_per_s"] for name, r in inter.items()}
     out["train_steps_per_s_runs"] = {name: r["runs"] for name, r in inter.items()}
     if not quick:
@@ -171,7 +174,7 @@ def section(args) -> dict:
     by_variant = {"global_local+centering": by_mode[main]}
     for variant, fewer in (("none", 2), ("global_local", 1), ("centering", 10)):  # fewer steps for large nets
         n = 3 if quick else max(5, steps // fewer)
-        by_variant[variant] = train_speed(precision, cpu.speed.compile, steps=n, repeats=repeats,
+        by_variant[variant] = train_speed(precision, cpu.speed.compile, steps=n, repeats=repeats, warmup=warmup,
                                           variant=variant)["steps_per_s"]
     out["train_steps_per_s_by_variant"] = by_variant
     out["train_config"] = {"variant": "global_local+centering", "batch_size": 128, "mode": main,
@@ -289,10 +292,10 @@ def _plot_check(out, steps):
 _AB_CODE = """
 import json, sys, torch
 from agents.bench import collect_speed, train_speed
-what, threads, quick = sys.argv[1], int(sys.argv[2]), sys.argv[3] == "quick"
+what, threads, quick, precision = sys.argv[1], int(sys.argv[2]), sys.argv[3] == "quick", sys.argv[4]
 torch.set_num_threads(threads)
 if what == "train":
-    r = train_speed("bf16", False, steps=5 if quick else 100, repeats=1 if quick else 3, threads=threads)
+    r = train_speed(precision, False, steps=5 if quick else 100, repeats=1 if quick else 3, threads=threads)
     r = r["steps_per_s"]
 else:
     r = collect_speed(steps=5 if quick else 200, repeats=1 if quick else 3, threads=threads)["transitions_per_s"]
@@ -302,7 +305,8 @@ print(json.dumps(r))
 
 def ab_compare(rev: str, rounds: int = 3, threads: int = 1, what: tuple[str, ...] = ("train", "collect"),
                quick: bool = False) -> dict:
-    """`train_speed` (steps/s, the cpu preset's bf16 eager step) and `collect_speed` (transitions/s,
+    """`train_speed` (steps/s, the cpu preset's eager step in the precision it runs here: bf16 where
+    that is native, else fp32) and `collect_speed` (transitions/s,
     fresh network) of the working tree and of git revision `rev` (checked out in a temporary
     worktree), each measured in a fresh process, the two versions alternating for `rounds` rounds
     so that both see the same machine (quick: a few steps each, to test the plumbing). Returns
@@ -344,7 +348,7 @@ def ab_compare(rev: str, rounds: int = 3, threads: int = 1, what: tuple[str, ...
             for _ in range(rounds):
                 for k, path in trees.items():
                     res = subprocess.run([sys.executable, "-c", _AB_CODE, w, str(threads),
-                                          "quick" if quick else "full"], cwd=path,
+                                          "quick" if quick else "full", out["machine"]["precision"]], cwd=path,
                                          env={**os.environ, "PYTHONPATH": str(path)},
                                          capture_output=True, text=True)
                     if res.returncode:

@@ -807,14 +807,14 @@ def test_bench_train_section_times_each_mode_in_its_own_precision(monkeypatch, n
 
     calls = []
 
-    def fake_speed(precision, compile, steps, repeats, threads=1, variant="global_local+centering"):
+    def fake_speed(precision, compile, steps, repeats, threads=1, variant="global_local+centering", warmup=10):
         calls.append((precision, compile, threads, variant))
         return {"steps_per_s": 1.0, "first_call_s": 0.0}
 
     monkeypatch.setattr(bench, "resolve_precision", lambda p: native)
     monkeypatch.setattr(bench, "train_speed", fake_speed)
     monkeypatch.setattr(bench, "interleaved_train_speeds",
-                        lambda modes, steps, rounds: {m: {"steps_per_s": 1.0, "runs": [1.0]} for m in modes})
+                        lambda modes, steps, rounds, warmup: {m: {"steps_per_s": 1.0, "runs": [1.0]} for m in modes})
     monkeypatch.setattr(bench, "collect_speed", lambda *a, **k: {
         "transitions_per_s": 1.0, "num_envs": 32, "precision": native, "active_uavs_per_env": 2.0, "ms_per_step": 1.0})
     out = bench.section(types.SimpleNamespace(quick=False, repeats=1))
