@@ -2,7 +2,7 @@
 
 Episode i of stream `seed` is the same map, starts and energies for every policy (and, for a fixed
 index, for every UAV count: `sample_episodes` with a fixed `num_uavs`). Episodes run in batches
-(UAV counts share them unless a recorder is given) through the vectorised core with no auto-reset:
+(small UAV counts share them unless a recorder is given) through the vectorised core with no auto-reset:
 reset a batch, `policy.begin(state, all envs)`, then observe -> act -> step until every episode of
 the batch is done.
 
@@ -152,11 +152,22 @@ def _check_uavs(uavs, max_uavs: int) -> tuple[int, ...]:
     return counts
 
 
+POOL_EPISODES = 64
+"""UAV counts share batches of up to this many episodes when each count has fewer: 50 episodes of
+the shipped agent (10 per count) ran 1.9x faster in one batch than in five, while 2 x 100 episodes
+of the centering agent ran 1.2x slower in one batch than in two (2-core AMD EPYC Zen 1)."""
+
+
 def _pooled_batches(counts, episodes: int, batch_size: int) -> list[list[tuple[int, np.ndarray]]]:
-    """Episodes 0..episodes-1 at every UAV count of `counts`, in order, cut into batches of at most
-    `batch_size` episodes: each batch a list of (UAV count, episode ids)."""
+    """Episodes 0..episodes-1 at every UAV count of `counts`, in order, cut into batches: each batch a
+    list of (UAV count, episode ids). With fewer than POOL_EPISODES episodes per count the counts
+    share batches of at most min(batch_size, POOL_EPISODES); else each count runs alone in batches
+    of at most batch_size."""
+    if episodes >= POOL_EPISODES:
+        return [[(n, np.arange(lo, min(lo + batch_size, episodes)))] for n in counts
+                for lo in range(0, episodes, batch_size)]
     pairs = [(n, i) for n in counts for i in range(episodes)]
-    batches = []
+    batches, batch_size = [], min(batch_size, POOL_EPISODES)
     for lo in range(0, len(pairs), batch_size):
         chunk = pairs[lo:lo + batch_size]
         batches.append([(n, np.array([i for m, i in chunk if m == n], dtype=np.int64))
@@ -182,8 +193,9 @@ def evaluate(policy: Policy, *, spec: EpisodeSpec | None = None, uavs=(2, 3, 4, 
     when given, replace its entries, and world may be a WorldConfig (a custom world). recorder: None,
     an object with the begin/step/end hooks (used for every UAV count; the caller closes it), or a
     factory `recorder(uavs, metadata) -> object` called per UAV count (its object is closed here).
-    batch_size: episodes run together; without a recorder they mix UAV counts (a policy's episodes do
-    not depend on which others ran beside them, so the rows are those of one count at a time).
+    batch_size: most episodes run together; without a recorder, fewer than POOL_EPISODES episodes
+    per count mix UAV counts (a policy's episodes do not depend on which others ran beside them, so
+    the rows are those of one count at a time).
     """
     spec, world_name, config = _episode_world(spec, world, penalty, difficulty)
     counts = _check_uavs(uavs, config.max_uavs)
@@ -201,7 +213,7 @@ def evaluate(policy: Policy, *, spec: EpisodeSpec | None = None, uavs=(2, 3, 4, 
     frames = []
     bar = _progress_bar(len(counts) * int(episodes) * max_steps(config), f"evaluate {name}", progress)
     try:
-        if recorder is None:  # UAV counts share batches: fewer, wider policy calls, the same episodes
+        if recorder is None:  # small counts share batches: fewer, wider policy calls, the same episodes
             for batch in _pooled_batches(counts, int(episodes), int(batch_size)):
                 frames.append(_run_batch(policy, seed, batch, config, d, None, bar))
         else:

@@ -370,6 +370,11 @@ def test_uav_counts_share_batches_in_order():
     got = [[(n, ids.tolist()) for n, ids in batch] for batch in _pooled_batches((3, 5), 3, 2)]
     assert got == [[(3, [0, 1])], [(3, [2]), (5, [0])], [(5, [1, 2])]]
     assert [[(n, ids.tolist()) for n, ids in b] for b in _pooled_batches((2,), 2, 256)] == [[(2, [0, 1])]]
+    # 10 per count: one batch of 64 and one of the rest; 64 per count: each count alone
+    assert [sum(len(ids) for _, ids in b) for b in _pooled_batches((2, 3, 4, 5, 6), 10, 256)] == [50]
+    assert [sum(len(ids) for _, ids in b) for b in _pooled_batches(range(2, 9), 10, 256)] == [64, 6]
+    assert [[n for n, _ in b] for b in _pooled_batches((2, 3), 64, 100)] == [[2], [3]]
+    assert [len(b[0][1]) for b in _pooled_batches((2,), 300, 256)] == [256, 44]
 
 
 def test_episodes_concat_keeps_every_episode_in_order():
