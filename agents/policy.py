@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import hashlib
 import os
 from pathlib import Path
 from typing import Sequence
@@ -29,7 +30,7 @@ from benchmark.policy import ActionSelection, episode_uniforms
 from agents.processing import (DEFAULT_GLOBAL_CELL, DEFAULT_LOCAL_SIZE, ENERGY_SCALE, OWN_MARK, UAV_CHANNEL, PackedView,
                                process_packed, quantize_maps, views_to_float)
 
-__all__ = ["RTNPolicy", "resolve_device", "autocast", "pack_active", "landing_available", "mask_unavailable", "LAND",
+__all__ = ["RTNPolicy", "RTNEnsemble", "resolve_device", "autocast", "pack_active", "landing_available", "mask_unavailable", "LAND",
            "batched_q", "padded_rows", "softmax_policy", "acting_copy", "sync_acting_copy",
            "sample_actions", "select_actions", "episode_uniforms", "world_energy_scale"]
 
@@ -375,3 +376,88 @@ class RTNPolicy:
             out["shared_conv"] = self._shared_why if self._shared is not None else "not checked yet"
         out.update({k: v for k, v in self.meta.items() if k not in out})
         return out
+
+
+class RTNEnsemble:
+    """Several trained Q-networks acting as one (`rtn_ensemble`): the mean of their Q-values [k, A],
+    then `action_selection` as `RTNPolicy` applies it (Eq. 5's mask, seeded draws).
+
+    Not RTN-Explorer (one network, Algorithm 1) but a probe of it: were the members' errors in Q
+    independent, the mean of K networks would shrink them about sqrt(K)-fold, and a greedy choice
+    between nearly tied actions that only noise decides would stop flipping. Its rows are its own.
+
+    Args:
+        members: `RTNPolicy` objects (2 or more) of one world: the same map size, energy scale and
+        action mask. action_selection, seed: as `RTNPolicy`'s (the members' own are not used).
+    """
+
+    name = "rtn_ensemble"
+
+    def __init__(self, members: Sequence[RTNPolicy], *, action_selection: ActionSelection | str = "greedy",
+                 seed: int = 0):
+        members = list(members)
+        if len(members) < 2:
+            raise ValueError(f"an ensemble needs 2 or more checkpoints, got {len(members)}")
+        for what in ("energy_scale", "action_mask", "map_size"):
+            values = {_member_fact(m, what) for m in members}
+            if len(values) > 1:
+                raise ValueError(f"the ensemble's checkpoints differ in {what}: {sorted(map(str, values))}")
+        self.members = members
+        self.action_selection = ActionSelection.parse(action_selection)
+        self.seed = int(seed)
+
+    @classmethod
+    def from_checkpoints(cls, paths: Sequence[str | os.PathLike], device: str | torch.device = "auto", *,
+                         action_selection: ActionSelection | str = "greedy", seed: int = 0) -> "RTNEnsemble":
+        """Each path as `RTNPolicy.from_checkpoint` reads it (a checkpoint, a run folder or an export)."""
+        return cls([RTNPolicy.from_checkpoint(p, device=device) for p in paths],
+                   action_selection=action_selection, seed=seed)
+
+    def begin(self, state, envs: np.ndarray) -> None:
+        """No per-episode memory."""
+
+    def q_values(self, obs):
+        """(envs [k], uavs [k], the members' mean Q float32 [k, A]) of the active UAVs."""
+        envs, uavs, q = self.members[0].q_values(obs)
+        total = q.clone()
+        for m in self.members[1:]:
+            e, u, qm = m.q_values(obs)
+            if not (np.array_equal(e, envs) and np.array_equal(u, uavs)):
+                raise RuntimeError("ensemble members listed the active UAVs in different orders")
+            total += qm
+        return envs, uavs, total / len(self.members)
+
+    def act(self, state, obs) -> np.ndarray:
+        """Actions [E, U] int64 for every active UAV, 0 elsewhere."""
+        actions = np.zeros(obs.active.shape, dtype=np.int64)
+        envs, uavs, q = self.q_values(obs)
+        if not len(envs):
+            return actions
+        land_ok = None
+        if _member_fact(self.members[0], "action_mask"):
+            land_ok = landing_available(obs, envs, uavs)
+            q = mask_unavailable(q, torch.from_numpy(land_ok))
+        draws = episode_uniforms(self.seed, state, envs, uavs, 2) if self.action_selection.sampled else None
+        actions[envs, uavs] = select_actions(q, self.action_selection, land_ok, draws)
+        return actions
+
+    def describe(self) -> dict:
+        """Its members' descriptions, and one hash of their checkpoints (sha256 of their hashes in order)."""
+        members = [m.describe() for m in self.members]
+        shas = [str(d.get("checkpoint_sha256") or "") for d in members]
+        first = members[0]
+        same = {k: first.get(k) for k in ("variant", "penalty", "difficulty", "world")
+                if all(d.get(k) == first.get(k) for d in members)}
+        return {"name": self.name, **same, "members": len(members),
+                "checkpoint_sha256": hashlib.sha256("\n".join(shas).encode()).hexdigest(),
+                "action_selection": str(self.action_selection), "seed": self.seed,
+                "member_checkpoints": [d.get("checkpoint") for d in members], "member_sha256": shas,
+                "gradient_steps": [d.get("gradient_steps") for d in members]}
+
+
+def _member_fact(member: RTNPolicy, what: str):
+    if what == "action_mask":
+        return bool(member.config.get("action_mask", False))
+    if what == "map_size":
+        return int(member.net.map_size)
+    return int(member.energy_scale)

@@ -19,8 +19,9 @@ from .registry import INNER_NAMES, POLICY_NAMES, WRAPPERS, make_policy
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m benchmark evaluate", description=__doc__.splitlines()[0])
     p.add_argument("--policy", required=True, help=f"policy name: {', '.join(POLICY_NAMES)}")
-    p.add_argument("--checkpoint", default=None,
-                   help="checkpoint file (rtn; half_energy_return and return_shield with inner rtn)")
+    p.add_argument("--checkpoint", default=None, nargs="+", metavar="PATH",
+                   help="checkpoint file (rtn; half_energy_return and return_shield with inner rtn); "
+                        "rtn_ensemble: 2 or more")
     p.add_argument("--inner", default=None,
                    help=f"inner policy of {' and '.join(WRAPPERS)} (default rtn): {', '.join(INNER_NAMES)}")
     p.add_argument("--action-selection", default=None, metavar="SEL",

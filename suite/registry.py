@@ -1,28 +1,33 @@
 """The one place that maps policy names to implementations (imported lazily, inside functions)."""
 from __future__ import annotations
 
+import os
+
 from benchmark.env import WorldConfig
 from benchmark.policy import ActionSelection, Policy
 
-POLICY_NAMES = ("rtn", "half_energy_return", "frontier", "random", "map_aware", "return_shield")
+POLICY_NAMES = ("rtn", "rtn_ensemble", "half_energy_return", "frontier", "random", "map_aware", "return_shield")
 """Names accepted by `make_policy` and `python -m benchmark evaluate --policy`."""
 
 #: The policies that wrap an inner policy (`inner`): the paper's Fig. 3 baseline, and the hybrid of an
 #: inner explorer with the frontier's return rule (its own row, never RTN-Explorer).
 WRAPPERS = ("half_energy_return", "return_shield")
-#: Names an inner policy may take: not a wrapper, and not the map-aware bound (it reads the true map).
-INNER_NAMES = tuple(n for n in POLICY_NAMES if n not in WRAPPERS + ("map_aware",))
+#: Names an inner policy may take: not a wrapper, not the map-aware bound (it reads the true map), not
+#: the ensemble probe.
+INNER_NAMES = tuple(n for n in POLICY_NAMES if n not in WRAPPERS + ("map_aware", "rtn_ensemble"))
 
 
-#: The policies that learn Q-values and so take a checkpoint and an action selection.
-LEARNED = ("rtn",)
+#: The policies that learn Q-values and so take a checkpoint and an action selection. `rtn_ensemble`
+#: (the mean Q of several RTN-Explorer checkpoints) is a probe of RTN-Explorer, its rows its own.
+LEARNED = ("rtn", "rtn_ensemble")
 
 
 def make_policy(name: str, *, checkpoint=None, device: str = "auto", world_config: WorldConfig | None = None,
                 seed: int = 0, inner: str = "rtn", action_selection: str | ActionSelection | None = None) -> Policy:
     """Build the policy `name` (one of POLICY_NAMES).
 
-    checkpoint: required by `rtn` and by `half_energy_return` with the `rtn` inner policy.
+    checkpoint: a path (or a list of one), required by `rtn` and by the wrappers with the `rtn` inner
+    policy; a list of 2 or more paths for `rtn_ensemble`.
     device: torch device of learned policies (auto, cpu, cuda). world_config: the world the policy
     will act in (baselines check it). seed: RNG seed of stochastic policies. inner: the policy that
     `half_energy_return` runs until half energy (default `rtn`, the paper's Fig. 3 baseline), or that
@@ -48,6 +53,15 @@ def make_policy(name: str, *, checkpoint=None, device: str = "auto", world_confi
     if name == "map_aware":  # reads the true map: an upper bound, not a competitor
         from baselines.map_aware import MapAwarePolicy
         return MapAwarePolicy(world_config=world_config)
+    paths = [checkpoint] if isinstance(checkpoint, (str, os.PathLike)) else list(checkpoint or [])
+    if name == "rtn_ensemble":
+        if len(paths) < 2:
+            raise ValueError(f"policy 'rtn_ensemble' needs --checkpoint PATH PATH ... (2 or more), got {len(paths)}")
+        from agents.policy import RTNEnsemble
+        return RTNEnsemble.from_checkpoints(paths, device=device, action_selection=selection, seed=seed)
+    if len(paths) > 1:
+        raise ValueError(f"policy {name!r} takes one checkpoint, got {len(paths)} (rtn_ensemble takes several)")
+    checkpoint = paths[0] if paths else None
     if name == "rtn":
         if checkpoint is None:
             raise ValueError("policy 'rtn' needs --checkpoint PATH (a trained RTN-Explorer checkpoint)")

@@ -187,3 +187,48 @@ def test_sampled_evaluation_is_seeded_and_independent_of_batching(checkpoint, se
     greedy = evaluate(RTNPolicy.from_checkpoint(path, device="cpu"), uavs=(2,), episodes=2, world="tight",
                       progress=False)
     assert (greedy["action_selection"] == "greedy").all()
+
+
+def test_ensemble_of_one_network_twice_acts_as_that_network(checkpoint):
+    """The mean of two equal Q-values is that Q exactly: the ensemble's greedy and sampled actions are
+    the member's; its Q is the mean of different members'; its description hashes its members'."""
+    from agents.policy import RTNEnsemble
+    from benchmark.evaluate import evaluate
+    from suite.registry import make_policy
+
+    path, trainer = checkpoint
+    for sel in ("greedy", "softmax:0.1"):
+        one = evaluate(RTNPolicy.from_checkpoint(path, device="cpu", action_selection=sel, seed=3),
+                       uavs=(2, 3), episodes=3, world="tight", progress=False)
+        two = evaluate(make_policy("rtn_ensemble", checkpoint=[path, path], device="cpu", action_selection=sel,
+                                   seed=3), uavs=(2, 3), episodes=3, world="tight", progress=False)
+        cols = ["uavs", "episode", "steps", "exploration_rate", "returned", "crashed"]
+        assert one[cols].equals(two[cols]) and (two["policy"] == "rtn_ensemble").all()
+        assert (two["action_selection"] == sel).all()
+    other = RTNPolicy.from_checkpoint(path, device="cpu")
+    with torch.no_grad():
+        for p in other.net.parameters():
+            p.mul_(0.5)
+    other._acting = other.net
+    ens = RTNEnsemble([RTNPolicy.from_checkpoint(path, device="cpu"), other])
+    world = world_preset("tight")
+    state = VectorEnv(2, world, seed=1).reset()
+    obs = observe(state, world)
+    _, _, q = ens.q_values(obs)
+    _, _, q0 = ens.members[0].q_values(obs)
+    _, _, q1 = other.q_values(obs)
+    assert torch.allclose(q, (q0 + q1) / 2)
+    d = ens.describe()
+    assert d["name"] == "rtn_ensemble" and d["members"] == 2 and d["member_sha256"] == [file_sha256(path)] * 2
+    assert d["checkpoint_sha256"] != file_sha256(path)
+
+
+def test_ensemble_needs_two_checkpoints_and_rtn_takes_one(checkpoint):
+    from suite.registry import make_policy
+
+    path, _ = checkpoint
+    with pytest.raises(ValueError, match="2 or more"):
+        make_policy("rtn_ensemble", checkpoint=[path], device="cpu")
+    with pytest.raises(ValueError, match="takes one checkpoint"):
+        make_policy("rtn", checkpoint=[path, path], device="cpu")
+    assert make_policy("rtn", checkpoint=[path], device="cpu").name == "rtn"

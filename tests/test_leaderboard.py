@@ -157,8 +157,8 @@ def test_the_committed_rows_are_evaluate_commands_of_registered_policies():
             continue
         args = _parser().parse_args(list(row.evaluate))
         assert args.policy in POLICY_NAMES and args.world is None and args.out is None, row.id
-        if args.checkpoint:
-            assert (ROOT / args.checkpoint).is_file(), row.id
+        for path in args.checkpoint or []:
+            assert (ROOT / path).is_file(), row.id
         if args.policy in ("rtn", "half_energy_return", "return_shield"):
             assert args.action_selection and (row.kind in ("learned", "hybrid")), row.id
         for world, path in row.sources.items():
