@@ -200,6 +200,19 @@ def select_actions(q: torch.Tensor, selection: ActionSelection, land_ok: np.ndar
                     q.argmax(dim=1).numpy())
 
 
+def act_on_q(q: torch.Tensor, state, obs, envs: np.ndarray, uavs: np.ndarray, selection: ActionSelection,
+             seed: int, *, action_mask: bool) -> np.ndarray:
+    """Actions [k] of the active UAVs (envs [k], uavs [k]) from their Q-values q [k, A]: Eq. 5's mask
+    (land only on the landing zone) when `action_mask`, then `selection` with draws keyed by (seed,
+    episode id, step)."""
+    land_ok = None
+    if action_mask:
+        land_ok = landing_available(obs, envs, uavs)
+        q = mask_unavailable(q, torch.from_numpy(land_ok))
+    draws = episode_uniforms(seed, state, envs, uavs, 2) if selection.sampled else None
+    return select_actions(q, selection, land_ok, draws)
+
+
 SHARED_CONV_VARIANTS = ("none", "global_local", "centering")
 """The networks whose convolutions see one map per team (all but RTN-Explorer's, whose global-local
 views of the centred map are the UAV's own), run once per environment in inference."""
@@ -347,12 +360,8 @@ class RTNPolicy:
         envs, uavs, q = self.q_values(obs)
         if not len(envs):
             return actions
-        land_ok = None
-        if self.config.get("action_mask", False):  # Eq. 5: land only on the landing zone
-            land_ok = landing_available(obs, envs, uavs)
-            q = mask_unavailable(q, torch.from_numpy(land_ok))
-        draws = episode_uniforms(self.seed, state, envs, uavs, 2) if self.action_selection.sampled else None
-        actions[envs, uavs] = select_actions(q, self.action_selection, land_ok, draws)
+        actions[envs, uavs] = act_on_q(q, state, obs, envs, uavs, self.action_selection, self.seed,
+                                       action_mask=bool(self.config.get("action_mask", False)))
         return actions
 
     def describe(self) -> dict:
@@ -433,12 +442,8 @@ class RTNEnsemble:
         envs, uavs, q = self.q_values(obs)
         if not len(envs):
             return actions
-        land_ok = None
-        if _member_fact(self.members[0], "action_mask"):
-            land_ok = landing_available(obs, envs, uavs)
-            q = mask_unavailable(q, torch.from_numpy(land_ok))
-        draws = episode_uniforms(self.seed, state, envs, uavs, 2) if self.action_selection.sampled else None
-        actions[envs, uavs] = select_actions(q, self.action_selection, land_ok, draws)
+        actions[envs, uavs] = act_on_q(q, state, obs, envs, uavs, self.action_selection, self.seed,
+                                       action_mask=_member_fact(self.members[0], "action_mask"))
         return actions
 
     def describe(self) -> dict:
