@@ -39,6 +39,10 @@
 #                                      registry's `headline` experiment (results/headline/: the sweep's
 #                                      evaluations as stage-1 tables, the baselines beside them), which the
 #                                      CI thresholds guard
+#   make headline HEADLINE_FROM=scratch  the same with every seed trained from the first gradient step
+#                                      (HEADLINE_SEEDS=1 2 3, independent trainings) -> results/<preset>_scratch/,
+#                                      results/checkpoints/<preset>_scratch/s<seed>/ and the registry's
+#                                      `headline_scratch` experiment
 #   make thresholds                    results/thresholds.csv from the full evaluation (N_CI=10 episodes)
 #   make check-thresholds              CI: shipped checkpoints + frontier on N_CI seeded episodes (JOBS worker
 #                                      processes); fails on a shortfall
@@ -159,27 +163,35 @@ fig-energy: $(STAMP)
 # agent and its greedy failure analysis go to results/<preset>/ and results/checkpoints/<preset>/s<seed>/ --
 HEADLINE_REGISTERED := cpu_anneal
 HEADLINE_PRESET ?= $(HEADLINE_REGISTERED)
-HEADLINE_SEEDS ?= 0 1 2
+HEADLINE_FROM ?= continued
+ifeq ($(filter continued scratch,$(HEADLINE_FROM)),)
+$(error HEADLINE_FROM=$(HEADLINE_FROM) is not valid; allowed values: continued, scratch)
+endif
+HEADLINE_SCRATCH = $(filter scratch,$(HEADLINE_FROM))
+HEADLINE_SEEDS ?= $(if $(HEADLINE_SCRATCH),1 2 3,0 1 2)
 HEADLINE_EPISODES ?= 200
-HEADLINE_SWEEP = $(RUNS)/sweep_$(HEADLINE_PRESET)_continued
+HEADLINE_SWEEP = $(RUNS)/sweep_$(HEADLINE_PRESET)_$(HEADLINE_FROM)
 HEADLINE_CELL = global_local+centering__shortest_path__d1-1__s
+# where the tables and agents go, and the registry's experiment that reports them
+HEADLINE_NAME = $(HEADLINE_PRESET)$(if $(HEADLINE_SCRATCH),_scratch)
+HEADLINE_EXPERIMENT = headline$(if $(HEADLINE_SCRATCH),_scratch)
 headline: $(STAMP)
 	$(PYTHON) -m benchmark sweep --preset $(HEADLINE_PRESET) \
-		--continue-from $(RESULTS)/checkpoints/table2/global_local+centering \
+		$(if $(HEADLINE_SCRATCH),,--continue-from $(RESULTS)/checkpoints/table2/global_local+centering) \
 		--variants global_local+centering --penalties shortest_path --difficulties 1,1 --seeds $(HEADLINE_SEEDS) \
 		--episodes $(HEADLINE_EPISODES) --eval-seed $(SEED) --workers $(JOBS) --out $(HEADLINE_SWEEP)
-	mkdir -p $(RESULTS)/$(HEADLINE_PRESET)
+	mkdir -p $(RESULTS)/$(HEADLINE_NAME)
 	cd $(HEADLINE_SWEEP) && cp sweep.json summary.csv summary.md per_seed.csv episodes.csv \
-		$(abspath $(RESULTS))/$(HEADLINE_PRESET)/
+		$(abspath $(RESULTS))/$(HEADLINE_NAME)/
 	set -e; for s in $(HEADLINE_SEEDS); do \
-		$(call PF_PUBLISH,$(HEADLINE_SWEEP)/runs/$(HEADLINE_CELL)$$s,$(RESULTS)/checkpoints/$(HEADLINE_PRESET)/s$$s,fp32); done
+		$(call PF_PUBLISH,$(HEADLINE_SWEEP)/runs/$(HEADLINE_CELL)$$s,$(RESULTS)/checkpoints/$(HEADLINE_NAME)/s$$s,fp32); done
 	for s in $(HEADLINE_SEEDS); do echo $$s; done | OMP_NUM_THREADS=$(THREADS) xargs -P $(JOBS) -I{} \
-		$(PYTHON) -m benchmark diagnose failures --checkpoint $(RESULTS)/checkpoints/$(HEADLINE_PRESET)/s{}/agent.pt \
+		$(PYTHON) -m benchmark diagnose failures --checkpoint $(RESULTS)/checkpoints/$(HEADLINE_NAME)/s{}/agent.pt \
 			--action-selections greedy --uavs 2 3 4 5 6 --episodes $(HEADLINE_EPISODES) --seed $(SEED) \
-			--threads $(THREADS) --out $(RESULTS)/$(HEADLINE_PRESET)/failures/s{} --force
-	$(if $(filter $(HEADLINE_REGISTERED),$(HEADLINE_PRESET)),$(PF) evaluate headline --episodes $(HEADLINE_EPISODES) \
-		--seed $(SEED) --threads $(THREADS) --jobs $(JOBS) --results $(RESULTS) --progress && \
-		$(PF) report headline --results $(RESULTS))
+			--threads $(THREADS) --out $(RESULTS)/$(HEADLINE_NAME)/failures/s{} --force
+	$(if $(filter $(HEADLINE_REGISTERED),$(HEADLINE_PRESET)),$(PF) evaluate $(HEADLINE_EXPERIMENT) \
+		--episodes $(HEADLINE_EPISODES) --seed $(SEED) --threads $(THREADS) --jobs $(JOBS) --results $(RESULTS) \
+		--progress $(PF_REUSE_FLAG) && $(PF) report $(HEADLINE_EXPERIMENT) --results $(RESULTS))
 	$(PF_README)
 
 # ---- results/README.md: the published agents and bench files, generated from results/ -----------------

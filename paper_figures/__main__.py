@@ -118,7 +118,8 @@ def _parser() -> argparse.ArgumentParser:
     _common(lb)
 
     rd = sub.add_parser("readme", help="rewrite README.md's generated regions from results/: the headline (from "
-                                       "results/cpu_anneal/), Table 2 (from results/table2/summary.csv) and the "
+                                       "results/cpu_anneal/; the seeds trained from scratch from "
+                                       "results/cpu_anneal_scratch/ where the README has that region), Table 2 (from results/table2/summary.csv) and the "
                                        "leaderboard; --check: exit 1 if stale")
     rd.add_argument("--check", action="store_true", help="only compare; exit 1 when a region is stale")
     rd.add_argument("--readme", default=None, help="the file to rewrite (default: README.md beside the results folder)")
@@ -200,11 +201,16 @@ def main(argv=None) -> int:
             return 1 if args.check and not current else 0
         if args.command == "readme":
             from .leaderboard import update
-            from .readme import update_headline, update_table2
+            from .readme import default_readme, has_region, update_headline, update_table2
             stale = []
-            for name, (path, current) in (("headline", update_headline(args.results, args.readme, check=args.check)),
-                                          ("table2", update_table2(args.results, args.readme, check=args.check)),
-                                          ("leaderboard", update(args.results, args.readme, check=args.check))):
+            readme = args.readme if args.readme is not None else default_readme(args.results)
+            regions = [("headline", update_headline(args.results, readme, check=args.check))]
+            if has_region(readme, "headline_scratch"):  # the seeds trained from scratch, where the README shows them
+                regions.append(("headline_scratch", update_headline(args.results, readme, check=args.check,
+                                                                    name="headline_scratch")))
+            regions += [("table2", update_table2(args.results, readme, check=args.check)),
+                        ("leaderboard", update(args.results, readme, check=args.check))]
+            for name, (path, current) in regions:
                 print(f"{path}: the {name} region is {'current' if current else ('stale' if args.check else 'written')}")
                 stale += [] if current else [name]
             return 1 if args.check and stale else 0

@@ -9,8 +9,8 @@ import pandas as pd
 
 from .tables import read_summary
 
-__all__ = ["ReadmeError", "update_region", "table2_region", "update_table2", "headline_region", "update_headline",
-           "HEADLINE"]
+__all__ = ["ReadmeError", "update_region", "has_region", "table2_region", "update_table2", "headline_region",
+           "update_headline", "HEADLINE", "HEADLINES"]
 
 
 class ReadmeError(ValueError):
@@ -24,6 +24,14 @@ def markers(name: str) -> tuple[str, str]:
 def default_readme(results: str | Path) -> Path:
     """The README.md beside the results folder."""
     return Path(results).resolve().parent / "README.md"
+
+
+def has_region(readme: str | Path, name: str) -> bool:
+    """Whether `readme` holds the region's begin marker (an unreadable file holds none)."""
+    try:
+        return markers(name)[0] in Path(readme).read_text()
+    except OSError:
+        return False
 
 
 def update_region(readme: str | Path, name: str, body: str, check: bool = False) -> tuple[Path, bool]:
@@ -134,18 +142,22 @@ def update_table2(results: str | Path = "results", readme: str | Path | None = N
 HEADLINE = "cpu_anneal"
 """results/<HEADLINE>/: the headline agents' sweep (`make headline`): summary.csv and per_seed.csv of
 `python -m benchmark sweep`, and failures/s<seed>/table.csv of `python -m benchmark diagnose failures`."""
+HEADLINES = {"headline": HEADLINE, "headline_scratch": f"{HEADLINE}_scratch"}
+"""README region -> its results folder: the seeds that continue the Table 2 agent (`make headline`) and
+those trained from the first gradient step (`make headline HEADLINE_FROM=scratch`)."""
 
 
-def headline_region(results: str | Path = "results") -> str:
-    """README's headline table from results/cpu_anneal/: RTN-Explorer's exploration and return at 2-6
+def headline_region(results: str | Path = "results", folder: str = HEADLINE) -> str:
+    """README's headline table from results/<folder>/: RTN-Explorer's exploration and return at 2-6
     UAVs as the sweep's summary.csv gives them (the mean over its training seeds ± the 95 % t
     half-width), greedy and under Eq. 28, beside the paper's (from results/table2/summary.csv), and the
     greedy loops (% of UAVs, pooled over seeds, from each seed's failure analysis)."""
-    folder = Path(results) / HEADLINE
+    folder = Path(results) / folder
+    make = "make headline" + (" HEADLINE_FROM=scratch" if folder.name.endswith("_scratch") else "")
     try:
         summary = pd.read_csv(folder / "summary.csv")
     except OSError as err:
-        raise ReadmeError(f"cannot read {folder / 'summary.csv'}: {err.strerror or err}; run `make headline`") from None
+        raise ReadmeError(f"cannot read {folder / 'summary.csv'}: {err.strerror or err}; run `{make}`") from None
     paper = _summary(Path(results))
     seeds = sorted({int(s) for t in summary["train_seeds"] for s in str(t).split()})
     uavs = [n for n in UAVS if (summary["uavs"] == n).any()]
@@ -187,7 +199,9 @@ def headline_region(results: str | Path = "results") -> str:
 
 
 def update_headline(results: str | Path = "results", readme: str | Path | None = None,
-                    check: bool = False) -> tuple[Path, bool]:
-    """Rewrite (or check) README.md's `headline` region from results/cpu_anneal/."""
-    return update_region(readme if readme is not None else default_readme(results), "headline",
-                         headline_region(results), check)
+                    check: bool = False, name: str = "headline") -> tuple[Path, bool]:
+    """Rewrite (or check) README.md's region `name` (a key of HEADLINES) from its results folder."""
+    if name not in HEADLINES:
+        raise ReadmeError(f"name={name!r} is not a headline region; allowed values: {', '.join(HEADLINES)}")
+    return update_region(readme if readme is not None else default_readme(results), name,
+                         headline_region(results, HEADLINES[name]), check)

@@ -33,6 +33,11 @@ FOLDERS = {
                   "(`make headline`): the sweep's tables, per-episode CSV and the greedy failure analysis per seed.",
     "headline": "The headline agents as an experiment of the registry (`make headline`): the sweep's evaluations as "
                 "per-episode CSVs beside the baselines, `summary.csv`, `headline.md`; the CI thresholds guard them.",
+    "cpu_anneal_scratch": "The same recipe with every training seed trained from the first gradient step "
+                          "(`make headline HEADLINE_FROM=scratch`): the sweep's tables, per-episode CSV and the "
+                          "greedy failure analysis per seed.",
+    "headline_scratch": "The seeds trained from scratch as an experiment of the registry (`make headline "
+                        "HEADLINE_FROM=scratch`), beside the baselines.",
     "recipe": "The recipe experiments on the greedy policy's loops (`recipe.md`, `README.md`).",
     "recipe_probe": "Older probes of the behaviour temperature and gamma (`README.md`).",
     "kernel_paths": "The learned entries evaluated on the other kernel path (bf16 native), for comparison.",

@@ -748,13 +748,17 @@ def _cpu_count() -> int:
 
 def default_bench_file() -> Path:
     """The bench file a cost estimate reads: the newest `results/bench/bench-<date>-*.json` with a train
-    section measured on this machine's CPU model (its `machine.cpu`), else BENCH_FILE."""
+    section measured on this machine's CPU (its `machine.cpu`, and its `machine.kernels.cpu_flags` where the
+    file records them: one model name, "AMD EPYC" say, covers CPUs with and without AVX-512), else BENCH_FILE."""
+    from agents.fast.kernels import cpu_flags
     from suite.bench import _cpu_model
 
-    here, found = _cpu_model(), None
+    here, flags, found = _cpu_model(), cpu_flags(), None
     for path in sorted(BENCH_DIR.glob("bench-*.json")):  # by name: by date
         data = _read_json(path) or {}
-        if "train_steps_per_s" in data and (data.get("machine") or {}).get("cpu") == here:
+        there = data.get("machine") or {}
+        recorded = (there.get("kernels") or {}).get("cpu_flags")
+        if "train_steps_per_s" in data and there.get("cpu") == here and recorded in (None, flags):
             found = path
     return found or BENCH_FILE
 

@@ -81,7 +81,7 @@ def read_summary(results: Path, experiment: str) -> pd.DataFrame:
 
 def test_registry_matches_the_paper():
     reg = load_registry()
-    assert list(reg) == ["table2", "fig3", "fig4", "fig5", "headline", "fig3_tight", "fig4_tight"]
+    assert list(reg) == ["table2", "fig3", "fig4", "fig5", "headline", "headline_scratch", "fig3_tight", "fig4_tight"]
     # ours: Fig. 3 and Fig. 4 where energy binds, the same entries and claims without the paper's cells;
     # Fig. 3's twin adds the agent trained there (and return on half energy around it) before the baselines,
     # Fig. 4's the agents trained there with the shortest-path and the constant penalty
@@ -110,6 +110,15 @@ def test_registry_matches_the_paper():
         (f"s{n}", f"results/checkpoints/cpu_anneal/s{n}/agent.pt") for n in (0, 1, 2)]
     assert all(e.variant == "global_local+centering" and e.paper == "global_local+centering" and
                e.train_target == "headline" for e in head.entries if e.needs_checkpoint)
+    # the same recipe with every seed trained from the first gradient step (make headline HEADLINE_FROM=scratch)
+    scratch = reg["headline_scratch"]
+    assert (scratch.sweep, scratch.paper_experiment, scratch.episodes) == (
+        "results/cpu_anneal_scratch/episodes.csv", "table2", 200)
+    assert [(e.name, e.checkpoint) for e in scratch.entries if e.action_selection == "greedy"] == [
+        (f"s{n}", f"results/checkpoints/cpu_anneal_scratch/s{n}/agent.pt") for n in (1, 2, 3)]
+    assert all(e.variant == "global_local+centering" and e.train_target == "headline HEADLINE_FROM=scratch"
+               for e in scratch.entries if e.needs_checkpoint)
+    assert [e.name for e in scratch.entries if not e.needs_checkpoint] == ["frontier", "random"]
     # every learned entry twice: greedy under its own name, the paper's Eq. 28 soft-max as name@softmax0.1
     for exp in reg.values():
         learned = [e for e in exp.entries if e.needs_checkpoint]
@@ -513,7 +522,7 @@ def test_makefile_trains_every_registry_agent(tmp_path):
                 continue
             if e.needs_checkpoint and e.action_selection == "greedy":  # its soft-max twin shares the checkpoint
                 by_target.setdefault(e.train_target, []).append(e)
-    assert set(by_target) <= {"headline", "train-table2", "train-fig4", "train-fig5", "train-table2-anneal",
+    assert set(by_target) <= {"headline", "headline HEADLINE_FROM=scratch", "train-table2", "train-fig4", "train-fig5", "train-table2-anneal",
                               "train-fig4-anneal", "train-fig5-anneal", "train-fig-energy-anneal",
                               "train-fig-energy-constant"}
     for target in ("train-table2", "train-fig4", "train-fig5", "train-table2-anneal", "train-fig4-anneal",
@@ -549,6 +558,38 @@ def test_makefile_trains_every_registry_agent(tmp_path):
         ["make", "-n", "-f", str(top), "-C", str(tmp_path), "table2", "REUSE=1"], capture_output=True, text=True,
         check=True).stdout
     assert "paper_figures report table2 --results results" in dry
+
+
+@pytest.mark.skipif(shutil.which("make") is None, reason="needs GNU make")
+def test_make_headline_continues_or_trains_from_scratch(tmp_path):
+    """`make headline` continues the Table 2 agent (seeds 0 1 2, results/cpu_anneal/, experiment `headline`);
+    HEADLINE_FROM=scratch trains every seed from the first step (seeds 1 2 3, results/cpu_anneal_scratch/,
+    experiment `headline_scratch`); any other value stops make, naming the allowed ones."""
+    stamp = tmp_path / "stamp"
+    stamp.touch()
+    top = tmp_path / "Makefile"
+    top.write_text(f"PYTHON := .venv/bin/python\nSTAMP := {stamp}\ninclude {REPO / 'mk' / 'reproduce.mk'}\n")
+
+    def dry(*extra):
+        res = subprocess.run(["make", "-n", "-f", str(top), "-C", str(tmp_path), "headline", *extra],
+                             capture_output=True, text=True)
+        return res.returncode, " ".join(res.stdout.replace("\\\n", " ").split()), res.stderr
+
+    rc, out, _ = dry()
+    assert rc == 0
+    assert ("--continue-from results/checkpoints/table2/global_local+centering --variants global_local+centering "
+            "--penalties shortest_path --difficulties 1,1 --seeds 0 1 2") in out
+    assert "--out runs/sweep_cpu_anneal_continued" in out and "results/checkpoints/cpu_anneal/s$s " in out
+    assert "paper_figures evaluate headline " in out and "paper_figures report headline " in out
+    rc, out, _ = dry("HEADLINE_FROM=scratch")
+    assert rc == 0 and "--continue-from" not in out
+    assert "--preset cpu_anneal --variants global_local+centering --penalties shortest_path --difficulties 1,1 " \
+           "--seeds 1 2 3" in out
+    assert "--out runs/sweep_cpu_anneal_scratch" in out and "results/checkpoints/cpu_anneal_scratch/s$s " in out
+    assert "--out results/cpu_anneal_scratch/failures/s{}" in out
+    assert "paper_figures evaluate headline_scratch " in out and "paper_figures report headline_scratch " in out
+    rc, _, err = dry("HEADLINE_FROM=fresh")
+    assert rc != 0 and "HEADLINE_FROM=fresh is not valid; allowed values: continued, scratch" in err
 
 
 def test_stage1_copies_only_identical_evaluations(tmp_path, capsys):

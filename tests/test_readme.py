@@ -90,3 +90,19 @@ def test_headline_region_from_a_hand_built_sweep(tmp_path):
         pd.DataFrame([{"action_selection": "greedy", "uavs": n, "launched": 100 * n, "loop": loops * n}
                       for n in (2, 3)]).to_csv(folder / "table.csv", index=False)
     assert headline_region(tmp_path).splitlines()[-1] == "| greedy loops, % of UAVs | 1.0 | 1.0 |"
+
+
+def test_the_scratch_headline_is_its_own_region_from_its_own_folder(tmp_path):
+    """`headline_scratch` reads results/cpu_anneal_scratch/ and names the make command that fills it; a
+    name that is no headline region is refused with the allowed ones."""
+    from paper_figures.readme import HEADLINES, ReadmeError, has_region, headline_region, update_headline
+
+    assert HEADLINES == {"headline": "cpu_anneal", "headline_scratch": "cpu_anneal_scratch"}
+    with pytest.raises(ReadmeError, match="cpu_anneal_scratch/summary.csv.*make headline HEADLINE_FROM=scratch"):
+        headline_region(tmp_path, HEADLINES["headline_scratch"])
+    readme = tmp_path / "README.md"
+    readme.write_text("x\n<!-- headline:begin -->\n<!-- headline:end -->\n")
+    assert has_region(readme, "headline") and not has_region(readme, "headline_scratch")
+    assert not has_region(tmp_path / "absent.md", "headline")
+    with pytest.raises(ReadmeError, match="allowed values: headline, headline_scratch"):
+        update_headline(tmp_path, readme, name="scratch")

@@ -154,17 +154,23 @@ def test_help_and_dry_run_import_neither_torch_nor_ray():
 
 
 def test_the_cost_estimate_reads_the_bench_file_of_this_cpu(tmp_path, monkeypatch):
-    """The newest bench file with a train section measured on this CPU model; else the reference file."""
+    """The newest bench file with a train section measured on this CPU model with these flags; else the
+    reference file."""
     import suite.bench
+    import agents.fast.kernels
 
     monkeypatch.setattr(sweep, "BENCH_DIR", tmp_path)
     monkeypatch.setattr(suite.bench, "_cpu_model", lambda: "Fake CPU 9000")
+    monkeypatch.setattr(agents.fast.kernels, "cpu_flags", lambda: ["avx2", "fma"])
     assert sweep.default_bench_file() == sweep.BENCH_FILE
     mine = {"train_steps_per_s": 7.0, "machine": {"cpu": "Fake CPU 9000"}, "train_config": {"mode": "fp32_eager"}}
+    wider = {"cpu": "Fake CPU 9000", "kernels": {"cpu_flags": ["avx2", "fma", "avx512f"]}}  # same name, other CPU
     for name, data in (("bench-2026-12-01-aaaaaaa.json", mine),
-                       ("bench-2026-12-02-bbbbbbb.json", {**mine, "train_steps_per_s": 8.0}),
+                       ("bench-2026-12-02-bbbbbbb.json", {**mine, "train_steps_per_s": 8.0,
+                                                          "machine": {**wider, "kernels": {"cpu_flags": ["avx2", "fma"]}}}),
                        ("bench-2026-12-03-ccccccc.json", {**mine, "machine": {"cpu": "Other CPU"}}),
-                       ("bench-2026-12-04-ddddddd.json", {"machine": {"cpu": "Fake CPU 9000"}})):  # no train section
+                       ("bench-2026-12-04-ddddddd.json", {"machine": {"cpu": "Fake CPU 9000"}}),  # no train section
+                       ("bench-2026-12-05-eeeeeee.json", {**mine, "machine": wider})):
         (tmp_path / name).write_text(json.dumps(data))
     assert sweep.default_bench_file() == tmp_path / "bench-2026-12-02-bbbbbbb.json"
     rate, where = sweep.measured_rate({"precision": "fp32", "threads": 1})
