@@ -96,8 +96,10 @@ def resume(run_dir: str | Path, total_gradient_steps: int | None = None, progres
     folder = trainer.folder
     folder.truncate_logs(step)
     prev = folder.resumes()
+    # config.json's "environment" becomes this machine's: keep the one the steps up to here ran on
     prev.append({"from_checkpoint": path.name, "grad_step": step, "at": _dt.datetime.now().isoformat(timespec="seconds"),
-                 "changes": changes, "git": git_info(), "replay_restored": bool(getattr(trainer, "replay_restored", False))})
+                 "changes": changes, "git": git_info(), "replay_restored": bool(getattr(trainer, "replay_restored", False)),
+                 "environment_before": folder.environment()})
     folder.write_config(cfg, trainer, prev)
     folder.add_command(f"resumed at gradient step {step} from {path.name}", argv)
     trainer.run()

@@ -3,11 +3,11 @@
 A run folder holds config.json, command.txt, git.json, metrics.csv, eval.csv,
 checkpoints/ (ckpt_<grad step>.pt + the newest replay_<grad step>.pt) and, at the end, policy.pt
 (an inference-only export). `RunFolder` writes the record: config.json (the config, the world, the
-network, the machine, and one "resumes" entry per resume or continuation), command.txt (every
-command line that trained into it), git.json (the commit it started from) and the two CSV logs,
-whose rows the trainer hands it (`RunFolder.log_metrics`, `RunFolder.log_eval`). The trainer
-(`agents.trainer`) writes checkpoints/, policy.pt and recordings/; the entry points that create,
-resume and continue a run are in `agents.run`.
+network, the machine, and one "resumes" entry per resume or continuation, with the machine the steps
+before it ran on), command.txt (every command line that trained into it), git.json (the commit it
+started from) and the two CSV logs, whose rows the trainer hands it (`RunFolder.log_metrics`,
+`RunFolder.log_eval`). The trainer (`agents.trainer`) writes checkpoints/, policy.pt and recordings/;
+the entry points that create, resume and continue a run are in `agents.run`.
 """
 from __future__ import annotations
 
@@ -99,6 +99,13 @@ class RunFolder:
             return json.loads(cfg_file.read_text()).get("resumes", [])
         except (OSError, ValueError):
             return []
+
+    def environment(self) -> dict:
+        """config.json's "environment": the machine and kernels the run last trained on ({} when unreadable)."""
+        try:
+            return json.loads((self.path / "config.json").read_text()).get("environment", {})
+        except (OSError, ValueError):
+            return {}
 
     def add_command(self, comment: str, argv=None) -> None:
         """Append ``# comment:`` and this process's command line to command.txt."""

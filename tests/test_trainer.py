@@ -415,6 +415,9 @@ def runs(tmp_path_factory):
     assert alive and p_kill.returncode == -signal.SIGKILL, p_kill.stdout.read().decode()
     final = f"ckpt_{PRESETS['smoke'].total_gradient_steps:09d}.pt"
     assert not (killed / "checkpoints" / final).exists()
+    cfg_file = killed / "config.json"  # as if its first steps had run on another machine
+    before = json.loads(cfg_file.read_text())
+    cfg_file.write_text(json.dumps({**before, "environment": {**before["environment"], "processor": "the first CPU"}}))
     res = subprocess.run(_cmd("--resume", str(killed), "--no-progress"), cwd=ROOT, env=_env(),
                          capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stdout + res.stderr
@@ -549,6 +552,9 @@ def test_sigkill_resume_ends_with_the_same_parameters(runs):
            [{k: v for k, v in r.items() if k != "wall_s"} for r in eb]
     cfg = json.loads((killed / "config.json").read_text())
     assert cfg["resumes"] and cfg["resumes"][0]["replay_restored"] is True
+    # the machine of the steps before the resume is kept; "environment" is the resuming one's
+    assert cfg["resumes"][0]["environment_before"]["processor"] == "the first CPU"
+    assert cfg["environment"]["processor"] != "the first CPU"
     assert "# resumed at gradient step" in (killed / "command.txt").read_text()
 
 
