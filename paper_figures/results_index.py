@@ -84,8 +84,14 @@ def published_agents(results: Path) -> list[dict]:
         train, env = record.get("train", {}), record.get("environment", {})
         published = _read_json(run / "published.json").get("grad_step")  # the run may go on past it
         last = _last_metrics_row(run / "metrics.csv", None if published is None else int(published))
-        kernels = env.get("kernels") or {}
-        flags = kernels.get("cpu_flags")
+        # one (precision, flags) per training segment: a resume records the machine of the steps before it
+        segments = [r["environment_before"] for r in record.get("resumes", []) if r.get("environment_before")] + [env]
+        seen = []
+        for e in segments:
+            flags = (e.get("kernels") or {}).get("cpu_flags")
+            item = (e.get("precision") or train.get("precision", "?"), ", ".join(flags) if flags else "not recorded")
+            if item not in seen:
+                seen.append(item)
         rows.append({
             "path": str(run.relative_to(results)),
             "preset": train.get("preset", "?"),
@@ -96,8 +102,8 @@ def published_agents(results: Path) -> list[dict]:
             "grad_steps": int(float(last["grad_step"])) if last.get("grad_step") else None,
             "wall_h": float(last["wall_s"]) / 3600 if last.get("wall_s") else None,
             "commits": _commits(run, record),
-            "precision": env.get("precision") or train.get("precision", "?"),
-            "cpu": ", ".join(flags) if flags else "not recorded",
+            "precision": " then ".join(p for p, _ in seen),
+            "cpu": " then ".join(f for _, f in seen),
         })
     return rows
 

@@ -33,6 +33,20 @@ def test_a_published_agent_row_reads_its_run_record(tmp_path):
     assert results_index.write(tmp_path, check=True) == (path, True)
 
 
+def test_a_run_resumed_on_another_machine_lists_each_machine(tmp_path):
+    """A resume records the machine of the steps before it (`environment_before`): the row names both."""
+    run = tmp_path / "checkpoints" / "x"
+    run.mkdir(parents=True)
+    (run / "agent.pt").write_bytes(b"")
+    avx2 = {"precision": "fp32", "kernels": {"cpu_flags": ["avx2", "fma"]}}
+    wide = {"precision": "bf16", "kernels": {"cpu_flags": ["avx2", "fma", "avx512_bf16"]}}
+    (run / "run.json").write_text(json.dumps({"train": {"preset": "cpu"}, "environment": wide, "resumes": [
+        {"git": {"commit": "aaaaaaaaaa"}, "environment_before": avx2},
+        {"git": {"commit": "aaaaaaaaaa"}, "environment_before": wide}]}))
+    (run / "metrics.csv").write_text("grad_step,wall_s\n1000,10\n")
+    assert "| fp32 then bf16 | avx2, fma then avx2, fma, avx512_bf16 |" in results_index.render(tmp_path)
+
+
 def test_the_committed_results_readme_is_current():
     path, current = results_index.write(ROOT / "results", check=True)
     assert current, f"{path} is stale: run `python -m paper_figures results-index`"
