@@ -119,8 +119,9 @@ def _parser() -> argparse.ArgumentParser:
 
     rd = sub.add_parser("readme", help="rewrite README.md's generated regions from results/: the headline (from "
                                        "results/cpu_anneal/; the seeds trained from scratch from "
-                                       "results/cpu_anneal_scratch/ where the README has that region), Table 2 (from results/table2/summary.csv) and the "
-                                       "leaderboard; --check: exit 1 if stale")
+                                       "results/cpu_anneal_scratch/ where the README has that region), Table 2 "
+                                       "(from results/table2/summary.csv) and the leaderboard; --check: exit 1 if "
+                                       "stale")
     rd.add_argument("--check", action="store_true", help="only compare; exit 1 when a region is stale")
     rd.add_argument("--readme", default=None, help="the file to rewrite (default: README.md beside the results folder)")
     _common(rd)

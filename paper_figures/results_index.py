@@ -40,7 +40,8 @@ FOLDERS = {
                         "HEADLINE_FROM=scratch`), beside the baselines.",
     "recipe": "The recipe experiments on the greedy policy's loops (`recipe.md`, `README.md`).",
     "recipe_probe": "Older probes of the behaviour temperature and gamma (`README.md`).",
-    "kernel_paths": "The learned entries evaluated on the other kernel path (bf16 native), for comparison.",
+    "kernel_paths": "The learned entries evaluated on the other kernel path (bf16 native, or the portable fp32 "
+                    "path), for comparison and for the CI thresholds.",
     "bf16_check": "bf16 against fp32 training of the same recipe (`README.md`).",
     "bench": "Speed measurements (`python -m benchmark bench --json`), named bench-<date>-<commit>.",
     "thresholds.csv": "CI thresholds (`make check-thresholds`), derived from the tables above.",
@@ -90,7 +91,7 @@ def published_agents(results: Path) -> list[dict]:
         for e in segments:
             flags = (e.get("kernels") or {}).get("cpu_flags")
             item = (e.get("precision") or train.get("precision", "?"), ", ".join(flags) if flags else "not recorded")
-            if item not in seen:
+            if not seen or seen[-1] != item:  # consecutive segments on one machine are one
                 seen.append(item)
         rows.append({
             "path": str(run.relative_to(results)),

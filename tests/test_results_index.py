@@ -45,6 +45,9 @@ def test_a_run_resumed_on_another_machine_lists_each_machine(tmp_path):
         {"git": {"commit": "aaaaaaaaaa"}, "environment_before": wide}]}))
     (run / "metrics.csv").write_text("grad_step,wall_s\n1000,10\n")
     assert "| fp32 then bf16 | avx2, fma then avx2, fma, avx512_bf16 |" in results_index.render(tmp_path)
+    record = json.loads((run / "run.json").read_text())  # back on the first machine: named again
+    (run / "run.json").write_text(json.dumps({**record, "environment": avx2}))
+    assert "| fp32 then bf16 then fp32 |" in results_index.render(tmp_path)
 
 
 def test_the_committed_results_readme_is_current():
