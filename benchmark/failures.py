@@ -11,6 +11,8 @@ them into one row per crashed UAV:
   distinct cells (the steps before the crash), and how many cells that stretch covered;
 * ``loop_period``: the smallest p <= `LOOP_CELLS` with which its last `LOOP_STEPS` cells repeat
   (2: back and forth between two cells), 0 if they do not repeat;
+* ``loop_detour``: at that stretch's first cell, the shortest-path distance home minus the Manhattan
+  distance to the nearest landing cell (0: obstacles did not lengthen its way home; -1: no stretch);
 * ``safety_last``: safety-controller replacements of its actions in its last `LOOP_STEPS` steps;
 * ``cause``: the first that applies of
 
@@ -32,7 +34,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-__all__ = ["Trajectories", "crash_records", "classify", "analyse", "failure_table", "draw", "collate", "LOOP_STEPS",
+__all__ = ["Trajectories", "crash_records", "classify", "detour", "analyse", "failure_table", "draw", "collate", "LOOP_STEPS",
            "LOOP_CELLS", "CAUSES"]
 
 #: A loop: the last LOOP_STEPS or more steps of a crashed UAV within at most LOOP_CELLS distinct cells.
@@ -122,19 +124,32 @@ def classify(cells, energy, distance, replaced) -> dict:
             "safety_total": int(sum(replaced)), "safety_last": int(sum(recent)), "cause": cause}
 
 
+def detour(cell: tuple[int, int], distance: np.ndarray) -> int:
+    """Shortest-path cells home from `cell` (x, y) minus the Manhattan distance to the nearest landing
+    cell (`distance` == 0), on the [M, M] distance field: how far obstacles lengthen the way; -1 unreachable."""
+    x, y = cell
+    if distance[y, x] < 0:
+        return -1
+    ly, lx = np.nonzero(distance == 0)
+    return int(distance[y, x] - np.min(np.abs(lx - x) + np.abs(ly - y)))
+
+
 def crash_records(traj: Trajectories) -> pd.DataFrame:
-    """One row per crashed UAV of the recorded episodes (episode, uav, crash cell, `classify`'s fields)."""
+    """One row per crashed UAV of the recorded episodes (episode, uav, crash cell, `classify`'s fields,
+    ``loop_detour``)."""
     rows = []
     for episode, uavs, crashed, position, dist in traj.final:
         for u in np.flatnonzero(crashed):
             key = (episode, int(u))
             x, y = (int(v) for v in position[u])
+            rec = classify(traj.cells[key], traj.energy[key], traj.distance[key], traj.replaced[key])
+            start = rec["steps_flown"] - rec["loop_steps"]
+            rec["loop_detour"] = detour(traj.cells[key][start], dist) if rec["loop_steps"] else -1
             rows.append({"episode": episode, "uav": int(u), "uavs": uavs, "crash_x": x, "crash_y": y,
-                         "distance_at_crash": int(dist[y, x]),
-                         **classify(traj.cells[key], traj.energy[key], traj.distance[key], traj.replaced[key])})
+                         "distance_at_crash": int(dist[y, x]), **rec})
     cols = ["episode", "uav", "uavs", "crash_x", "crash_y", "distance_at_crash", "steps_flown", "last_home_step",
             "energy_then", "distance_then", "loop_steps", "loop_cells", "loop_period", "loop_start_margin",
-            "safety_total", "safety_last", "cause"]
+            "loop_detour", "safety_total", "safety_last", "cause"]
     return pd.DataFrame(rows, columns=cols)
 
 
@@ -157,7 +172,8 @@ def analyse(policy, *, uavs, episodes: int, seed: int, spec=None, difficulty=Non
 def failure_table(episodes: pd.DataFrame, crashes: pd.DataFrame) -> pd.DataFrame:
     """Per (action selection, UAV count): exploration % and return % with 95 % intervals (bootstrap,
     Wilson), launched, crashed, each cause's count, loops as % of launched UAVs, how many loops went
-    back and forth between two cells (`loop_period` 2), and the medians of a loop's length and of the
+    back and forth between two cells (`loop_period` 2), how many began where obstacles did not
+    lengthen the way home (`loop_detour` 0), and the medians of a loop's length and of the
     energy margin home when it began."""
     from .stats import bootstrap_mean_ci, wilson_ci
 
@@ -175,6 +191,7 @@ def failure_table(episodes: pd.DataFrame, crashes: pd.DataFrame) -> pd.DataFrame
                      **{cause: int((c["cause"] == cause).sum()) for cause in CAUSES},
                      "loop % of UAVs": 100 * len(loops) / max(launched, 1),
                      "loops between 2 cells": int((loops["loop_period"] == 2).sum()),
+                     "loops with no detour home": int((loops["loop_detour"] == 0).sum()),
                      "median loop steps": float(loops["loop_steps"].median()) if len(loops) else float("nan"),
                      "median margin at loop start": float(loops["loop_start_margin"].median()) if len(loops)
                      else float("nan")})

@@ -5,7 +5,7 @@ import numpy as np
 import pandas as pd
 
 from benchmark.env import world_preset
-from benchmark.failures import LOOP_STEPS, classify, failure_table, analyse
+from benchmark.failures import LOOP_STEPS, analyse, classify, detour, failure_table
 
 
 def test_a_uav_circling_two_cells_with_energy_to_spare_is_a_loop():
@@ -53,6 +53,19 @@ def test_blocked_by_the_safety_controller_and_turned_too_late():
     assert r["cause"] == "turned too late"
 
 
+def test_detour_is_how_far_obstacles_lengthen_the_way_home():
+    # landing zone: cell (0, 0); a wall in column x = 2 from y = 0 to y = 3 forces the way round at y = 4
+    d = np.array([[0, 1, -1, 9],
+                  [1, 2, -1, 8],
+                  [2, 3, -1, 7],
+                  [3, 4, -1, 6],
+                  [4, 5, 6, 7]])
+    assert detour((1, 1), d) == 0           # 2 cells, Manhattan 2
+    assert detour((3, 0), d) == 9 - 3       # round the wall: 9 cells where a free map would take 3
+    assert detour((3, 4), d) == 7 - 7
+    assert detour((2, 0), d) == -1          # an obstacle cell: unreachable
+
+
 class Hover:
     name = "hover"
 
@@ -79,6 +92,8 @@ def test_hovering_uavs_all_crash_in_a_one_cell_loop():
     table = failure_table(episodes, crashes)
     assert table["crashed"].tolist() == [4, 6] and table["loop"].tolist() == [4, 6]
     assert table["loops between 2 cells"].tolist() == [0, 0]
+    # a hovering UAV loops where it took off, on a landing-zone cell (docs/spec.md §1): no detour home
+    assert (crashes["loop_detour"] == 0).all() and table["loops with no detour home"].tolist() == [4, 6]
     assert table["return %"].tolist() == [0.0, 0.0] and isinstance(table, pd.DataFrame)
 
 
