@@ -175,18 +175,21 @@ def failure_table(episodes: pd.DataFrame, crashes: pd.DataFrame) -> pd.DataFrame
     back and forth between two cells (`loop_period` 2), how many began where obstacles did not
     lengthen the way home (`loop_detour` 0), and the medians of a loop's length and of the
     energy margin home when it began."""
-    from .stats import bootstrap_mean_ci, wilson_ci
+    from .evaluate import summarize
 
     rows = []
     for (sel, n), part in episodes.groupby(["action_selection", "uavs"], sort=False):
         c = crashes[(crashes["action_selection"] == sel) & (crashes["uavs"] == n)]
         loops = c[c["cause"] == "loop"]
-        launched = int(part["launched"].sum())
-        ex, ex_lo, ex_hi = bootstrap_mean_ci(part["exploration_rate"].to_numpy())
-        rt, rt_lo, rt_hi = wilson_ci(int(part["returned"].sum()), launched)
+        cell = summarize(part)  # the tables' intervals: bootstrap (exploration), Wilson (return)
+        if len(cell) != 1:
+            raise ValueError(f"episodes of {sel!r} at {n} UAVs mix policies or worlds: {len(cell)} table cells")
+        cell = cell.iloc[0]
+        launched = int(cell["launched"])
         rows.append({"action_selection": sel, "uavs": int(n), "episodes": len(part),
-                     "exploration %": 100 * ex, "exploration lo": 100 * ex_lo, "exploration hi": 100 * ex_hi,
-                     "return %": 100 * rt, "return lo": 100 * rt_lo, "return hi": 100 * rt_hi,
+                     "exploration %": 100 * cell["exploration"], "exploration lo": 100 * cell["exploration_lo"],
+                     "exploration hi": 100 * cell["exploration_hi"], "return %": 100 * cell["return_rate"],
+                     "return lo": 100 * cell["return_lo"], "return hi": 100 * cell["return_hi"],
                      "launched": launched, "crashed": len(c),
                      **{cause: int((c["cause"] == cause).sum()) for cause in CAUSES},
                      "loop % of UAVs": 100 * len(loops) / max(launched, 1),
