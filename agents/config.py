@@ -483,6 +483,20 @@ weight_average_start. Chosen on the validation stream (results/recipe/recipe.md)
 (results/cpu_anneal/, `make headline`) continue the `cpu` agent of Table 2 with these last 20,000
 steps, where a run from scratch would carry its replay buffer and Adam state over step 200,000."""
 
+CPU_AL = with_overrides(
+    CPU_ANNEAL,
+    preset="cpu_al",
+    advantage_learning=0.9,
+    advantage_learning_start=30_000,
+)
+"""`cpu_al`: `cpu_anneal` with advantage learning (alpha 0.9) from gradient step 30,000, for
+training from scratch: the target subtracts alpha times the action gap (`advantage_learning`), which
+widens the gap between the best action and the rest, so that noise in Q flips a greedy argmax less
+often (the loops of docs/deviations.md §2). It starts at 30,000 because from the first step every
+run stopped landing at about 16,000 gradient steps and one seed of three never recovered, while the
+runs without it land again by 30,000 (results/recipe/). Differences from `cpu_anneal`:
+advantage_learning, advantage_learning_start."""
+
 SMOKE = with_overrides(
     PAPER,
     preset="smoke",
@@ -508,7 +522,8 @@ environment step (2 per collection step), lr 1e-4, fp32 eager, 1 thread, a check
 gradient steps, a metrics row every 50, a 2-episode greedy evaluation at the end. It exercises every
 code path, not learning."""
 
-PRESETS: dict[str, TrainConfig] = {"paper": PAPER, "cpu": CPU, "cpu_anneal": CPU_ANNEAL, "smoke": SMOKE}
+PRESETS: dict[str, TrainConfig] = {"paper": PAPER, "cpu": CPU, "cpu_anneal": CPU_ANNEAL, "cpu_al": CPU_AL,
+                               "smoke": SMOKE}
 
 FIELD_NAMES: tuple[str, ...] = tuple(PAPER.to_dict())
 """The names a user types for a config's values (`--set NAME=VALUE`, a sweep's "set"): every

@@ -230,6 +230,15 @@ def test_cpu_anneal_is_cpu_with_the_two_schedules_at_its_end():
     assert c.temperature_at(215_000) == pytest.approx(0.01) and c.lr_at(220_000) == pytest.approx(1e-5)
 
 
+def test_cpu_al_is_cpu_anneal_with_advantage_learning_from_step_30000():
+    """cpu_al differs from cpu_anneal in advantage learning only (alpha 0.9 from step 30,000); the other
+    presets train with Eq. 26's target."""
+    ann, al = PRESETS["cpu_anneal"].to_dict(), PRESETS["cpu_al"].to_dict()
+    assert {k: al[k] for k in ann if ann[k] != al[k]} == {
+        "preset": "cpu_al", "advantage_learning": 0.9, "advantage_learning_start": 30_000}
+    assert all(c.advantage_learning == 0.0 for n, c in PRESETS.items() if n != "cpu_al")
+
+
 def test_temperature_schedule_falls_geometrically_between_its_steps():
     """beta(t): constant by default; 0.1 -> 0.01 over steps 100..300 gives 0.1 up to 100, sqrt(0.1 * 0.01)
     halfway (200), 0.01 from 300 on; a step change without a length; negative fields refused."""
@@ -284,7 +293,7 @@ def test_weight_average_tracks_then_averages_and_is_what_evaluation_uses():
     off by default; out-of-range values are refused, naming the field."""
     from agents.trainer import Trainer
 
-    assert all(c.weight_average == 0.0 for n, c in PRESETS.items() if n != "cpu_anneal")
+    assert all(c.weight_average == 0.0 for n, c in PRESETS.items() if n not in ("cpu_anneal", "cpu_al"))
     with pytest.raises(ValueError, match="weight_average"):
         make_config("smoke", weight_average=1.5)
     cfg = make_config("smoke", world="tight", buffer_size=400, batch_size=16, lr=1e-3, weight_average=0.25,
