@@ -240,6 +240,21 @@ def export_policy(checkpoint: str | os.PathLike, out: str | os.PathLike, dtype: 
     return Path(out)
 
 
+def _convert_policy(policy: str | os.PathLike, out: str | os.PathLike, dtype: str) -> Path:
+    """A policy export in `dtype`: the file itself where it has that dtype already, else its weights
+    converted (fp32 -> bf16 rounds; bf16 -> fp32 widens exactly)."""
+    if dtype not in ("fp32", "bf16"):
+        raise ValueError(f"dtype={dtype!r}; allowed values: 'fp32', 'bf16'")
+    body = load_checkpoint(policy, (POLICY_FORMAT,))
+    if body["weights_dtype"] == dtype:
+        shutil.copyfile(policy, out)
+        return Path(out)
+    tdtype = torch.float32 if dtype == "fp32" else torch.bfloat16
+    save_checkpoint(out, {**body, "weights_dtype": dtype, "online": {k: v.to(tdtype) for k, v in body["online"].items()}},
+                    POLICY_FORMAT)
+    return Path(out)
+
+
 RUN_RECORD_FILES = ("metrics.csv", "eval.csv", "command.txt", "git.json")
 """Files of a run folder copied beside its published checkpoint (those present), plus config.json as run.json."""
 
@@ -250,24 +265,30 @@ def publish_run(run_dir: str | os.PathLike, out_dir: str | os.PathLike, dtype: s
     record (config.json as run.json, metrics.csv, eval.csv, command.txt, git.json),
     checkpoints_at_stop.txt (the files of its checkpoints/ folder at export time), published.json
     (which checkpoint, its gradient step and dtype: the run record may go on past it) and
-    learning_curve.png. Returns agent.pt."""
+    learning_curve.png. A finished run without checkpoints (a sweep snapshot's) is published from its
+    policy.pt. Returns agent.pt."""
     from agents.curves import plot_run
 
     run, out = Path(run_dir), Path(out_dir)
     if not (run / "config.json").is_file():
         raise CheckpointError(f"run_dir={str(run)!r} has no config.json (is it a training run folder?)")
-    src = latest_checkpoint(run) if checkpoint is None else Path(checkpoint)
+    finished = run / "policy.pt"
+    if checkpoint is None and not checkpoint_paths(run) and finished.is_file():
+        src = finished  # a finished run kept without its checkpoints (`python -m benchmark sweep --snapshot`)
+    else:
+        src = latest_checkpoint(run) if checkpoint is None else Path(checkpoint)
     out.mkdir(parents=True, exist_ok=True)
-    agent = export_policy(src, out / "agent.pt", dtype)
+    agent = export_policy(src, out / "agent.pt", dtype) if src != finished else _convert_policy(src, out / "agent.pt", dtype)
     shutil.copyfile(run / "config.json", out / "run.json")
     for name in RUN_RECORD_FILES:
         if (run / name).is_file():
             shutil.copyfile(run / name, out / name)
-    names = sorted(f.name for f in (run / "checkpoints").iterdir())
+    names = sorted(f.name for f in (run / "checkpoints").iterdir()) if (run / "checkpoints").is_dir() else []
     (out / "checkpoints_at_stop.txt").write_text("".join(f"{n}\n" for n in names))
-    steps = load_checkpoint(agent, (POLICY_FORMAT,))["counters"]["grad_steps"]
+    body = load_checkpoint(agent, (POLICY_FORMAT,))
+    source = body["source_checkpoint"] if src == finished else src.name
     (out / "published.json").write_text(json.dumps(
-        {"checkpoint": src.name, "grad_step": int(steps), "dtype": dtype}, indent=1) + "\n")
+        {"checkpoint": source, "grad_step": int(body["counters"]["grad_steps"]), "dtype": dtype}, indent=1) + "\n")
     if (run / "metrics.csv").is_file():
         plot_run(run, out / "learning_curve.png")
     return agent

@@ -109,7 +109,7 @@ def resume(run_dir: str | Path, total_gradient_steps: int | None = None, progres
 def train_cell(cfg: TrainConfig, run_dir: str | Path, progress: bool | None = None, argv=None, keep=(),
                continue_from: str | Path | None = None) -> tuple[str, int]:
     """Make `run_dir`'s run of `cfg`, whatever state it is in; returns (what was done, gradient steps of
-    its newest checkpoint).
+    its newest checkpoint, or of its policy.pt where it keeps none).
 
     finished (policy.pt exists): nothing is done. Started (a checkpoint exists): resumed, after checking
     that it was started with `cfg` (a ValueError names the fields that differ; only RUN_CHANGES may).
@@ -146,7 +146,10 @@ def train_cell(cfg: TrainConfig, run_dir: str | Path, progress: bool | None = No
                                  overrides=start, keep=keep)
             action = f"continued from {continue_from}"
     paths = checkpoint_paths(run_dir)
-    return action, (paths[-1][0] if paths else 0)
+    if paths:
+        return action, paths[-1][0]
+    # a finished run kept without its checkpoints (a sweep snapshot's): its policy.pt says
+    return action, int(load_checkpoint(run_dir / "policy.pt", POLICY_FORMAT)["counters"]["grad_steps"])
 
 
 CONTINUE_EPISODE_OFFSET = 4_000_000

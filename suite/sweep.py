@@ -1029,6 +1029,84 @@ def _markdown(summary, sweep: dict, status: dict) -> str:
     return "\n".join(lines)
 
 
+SNAPSHOT_RUN_FILES = ("config.json", "command.txt", "git.json", "metrics.csv", "eval.csv", "sweep.log",
+                      "evaluation.csv", "policy.pt")
+"""What `snapshot_sweep` keeps of a finished cell's run folder (no training checkpoint, no replay buffer)."""
+
+
+def snapshot_sweep(out_dir, snapshot_dir) -> dict:
+    """The state of a sweep folder, small enough to commit, so that it can be continued elsewhere:
+    sweep.json, the cells' records and, per cell, a finished run as `SNAPSHOT_RUN_FILES` (policy.pt, the
+    fp32 export `python -m agents.checkpoint publish` republishes; about 5 MB), an unfinished one as
+    `agents.run_folder.snapshot_run` keeps it (its newest training checkpoint and its record up to it),
+    a new one not at all; and README.md (how to continue). Safe while the sweep runs (it reads files the
+    trainer writes atomically). A snapshot_dir holding an earlier snapshot of the same sweep (the same
+    settings) is replaced; anything else there is refused. Returns {cell id: what was kept}."""
+    import shutil
+
+    from agents.run_folder import snapshot_run
+
+    out, snap = Path(out_dir), Path(snapshot_dir)
+    sweep = _read_json(out / "sweep.json")
+    if not sweep:
+        raise SweepError(f"--out {out}: no sweep.json (not a sweep folder)")
+    if snap.exists():
+        old = _read_json(snap / "sweep.json") if snap.is_dir() else None
+        if not old or old.get("settings") != sweep["settings"]:
+            raise SweepError(f"--snapshot {snap}: exists and is not a snapshot of this sweep; give a new folder")
+        shutil.rmtree(snap)
+    (snap / "cells").mkdir(parents=True)
+    shutil.copyfile(out / "sweep.json", snap / "sweep.json")
+    kept = {}
+    for c in sweep["cells"]:
+        p = cell_paths(out, c["id"])
+        if p["record"].is_file():
+            shutil.copyfile(p["record"], snap / "cells" / p["record"].name)
+        run = snap / "runs" / c["id"]
+        state = cell_state(out, c["id"])
+        if state in ("done", "trained, not evaluated"):
+            run.mkdir(parents=True)
+            for name in SNAPSHOT_RUN_FILES:
+                if (p["run"] / name).is_file():
+                    shutil.copyfile(p["run"] / name, run / name)
+            kept[c["id"]] = state
+        elif state.startswith("resume from step"):
+            _, step = snapshot_run(p["run"], run)
+            (run / "README.md").unlink()  # its restore line is the run's; the sweep's README.md says how
+            if (p["run"] / "sweep.log").is_file():
+                shutil.copyfile(p["run"] / "sweep.log", run / "sweep.log")
+            kept[c["id"]] = f"unfinished, checkpoint at gradient step {step:,}"
+        else:
+            kept[c["id"]] = "not started"
+    command = sweep.get("history", [{}])[-1].get("command") or sweep.get("command", "")
+    args = shlex.split(command)[4:] if command else []  # after PYTHON -m benchmark sweep
+    rerun = shlex.join(["python", "-m", "benchmark", "sweep", *_with_out(args, str(out))])
+    (snap / "README.md").write_text(
+        f"A snapshot of the sweep `{out}`, written by `python -m benchmark sweep --out {out} --snapshot {snap}`.\n"
+        f"Per cell (`runs/<cell>/`): a finished run's policy.pt, evaluation.csv and record; an unfinished one's\n"
+        f"newest training checkpoint and its record up to it (no replay buffer: the resumed run refills it with\n"
+        f"the behaviour policy, so from there on it differs from an uninterrupted run).\n\n"
+        + "".join(f"- `{cid}`: {what}\n" for cid, what in kept.items())
+        + f"\nTo continue it:\n\n    mkdir -p {out.parent} && cp -r {snap} {out} && {rerun}\n")
+    return kept
+
+
+def _with_out(args: list[str], out: str) -> list[str]:
+    """A sweep's command-line arguments with --out OUT (replacing any --snapshot or --out)."""
+    res, skip = [], False
+    for a in args:
+        if skip:
+            skip = False
+            continue
+        if a in ("--out", "--snapshot"):
+            skip = True
+            continue
+        if a.startswith(("--out=", "--snapshot=")):
+            continue
+        res.append(a)
+    return res + ["--out", out]
+
+
 # ================================================================================================
 # 6. CLI
 # ================================================================================================
@@ -1090,6 +1168,10 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--dry-run", action="store_true", help="print the cells and the cost estimate; run nothing")
     r.add_argument("--gather-only", action="store_true",
                    help="rebuild episodes.csv, summary.csv and summary.md from the cell files; train nothing")
+    r.add_argument("--snapshot", default=None, metavar="DIR",
+                   help="copy the sweep folder's state, small enough to commit, into DIR (finished cells' "
+                        "policy.pt and evaluations, unfinished cells' newest checkpoint; DIR/README.md says how "
+                        "to continue); train nothing; safe while the sweep runs")
     return p
 
 
@@ -1148,6 +1230,14 @@ def main_sweep(argv=None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
     try:
+        if args.snapshot:
+            out = Path(args.out or (_read_config_file(args.config).get("out") if args.config else None)
+                       or "runs/sweep")
+            kept = snapshot_sweep(out, args.snapshot)
+            print(f"snapshot of {out} in {args.snapshot}:")
+            for cid, what in kept.items():
+                print(f"  {cid:<50} {what}")
+            return 0
         if args.gather_only:
             out = Path(args.out or (_read_config_file(args.config).get("out") if args.config else None)
                        or "runs/sweep")

@@ -82,7 +82,7 @@ def test_cell_ids_are_stable():
     (["--variants", "none", "bogus"], "--variants", "none, global_local, centering, global_local+centering"),
     (["--penalties", "quadratic"], "--penalties", "shortest_path, euclidean, manhattan, constant"),
     (["--difficulties", "1,1", "3,1"], "--difficulties", "1,1 1,2 2,1 2,2"),
-    (["--preset", "fast"], "--preset", "paper, cpu, cpu_anneal, smoke"),
+    (["--preset", "fast"], "--preset", "paper, cpu, cpu_anneal, cpu_al, smoke"),
     (["--world", "mars"], "--world", "paper"),
     (["--backend", "spark"], "--backend", "local, ray"),
     (["--set", "learning_rate=1"], "--set", "batch_size"),
@@ -408,6 +408,55 @@ def test_killed_sweep_resumes_without_redoing_finished_cells(local, tmp_path):
     pd.testing.assert_frame_equal(_episodes(out), _episodes(ref, SMALL_IDS))
     for cid in SMALL_IDS:
         assert _same_weights(out / "runs" / cid, ref / "runs" / cid), cid
+
+
+def test_snapshot_keeps_what_a_later_machine_needs_to_finish_the_sweep(local, tmp_path, capsys):
+    """--snapshot keeps a finished cell's policy.pt and evaluation without checkpoints, an unfinished
+    one's newest checkpoint, nothing of a new one; copied back, the sweep skips the finished cells,
+    resumes the unfinished and trains the new one as an uninterrupted sweep would; a finished cell
+    without checkpoints publishes its policy.pt as it is; a folder that is not its snapshot is refused."""
+    import shutil
+
+    from agents.checkpoint import publish_run
+
+    ref, _ = local
+    ids = [sweep.cell_id(v, "shortest_path", (1, 1), s) for v in VARIANTS for s in (0, 1)]
+    done, unfinished, new = ids[:2], ids[2], ids[3]
+    out = tmp_path / "busy"
+    shutil.copytree(ref, out)
+    for name in ("policy.pt", "evaluation.csv"):
+        (out / "runs" / unfinished / name).unlink()
+    shutil.rmtree(out / "runs" / new)
+    (out / "cells" / f"{new}.json").unlink()
+    snap = tmp_path / "snap"
+    assert sweep.main_sweep(["--out", str(out), "--snapshot", str(snap)]) == 0
+    for cid in done:
+        assert (snap / "runs" / cid / "policy.pt").is_file() and not (snap / "runs" / cid / "checkpoints").exists()
+    assert [f.name for f in (snap / "runs" / unfinished / "checkpoints").iterdir()] == ["ckpt_000000060.pt"]
+    assert not (snap / "runs" / new).exists()
+    readme = (snap / "README.md").read_text()
+    assert f"`{unfinished}`: unfinished, checkpoint at gradient step 60" in readme and f"`{new}`: not started" in readme
+    assert f"cp -r {snap} {out}" in readme and "--snapshot" not in readme.split("To continue it:")[1]
+    assert sweep.main_sweep(["--out", str(out), "--snapshot", str(snap)]) == 0  # its own snapshot: replaced
+    with pytest.raises(sweep.SweepError, match="--snapshot"):
+        sweep.snapshot_sweep(out, out / "runs")
+
+    back = tmp_path / "back"
+    shutil.copytree(snap, back)
+    capsys.readouterr()
+    assert sweep.main_sweep([*GRID, "--out", str(back), "--workers", "1"]) == 0
+    assert "2 done, 2 to run" in capsys.readouterr().out
+    rec = json.loads((back / "cells" / f"{unfinished}.json").read_text())
+    assert rec["action"] == "resumed from gradient step 60", rec
+    pd.testing.assert_frame_equal(_episodes(back), _episodes(ref))
+    assert _same_weights(back / "runs" / new, ref / "runs" / new)
+    agent = publish_run(back / "runs" / done[0], tmp_path / "published")
+    assert agent.read_bytes() == (ref / "runs" / done[0] / "policy.pt").read_bytes()
+    assert json.loads((tmp_path / "published" / "published.json").read_text())["grad_step"] == 60
+    import torch
+    half = publish_run(back / "runs" / done[0], tmp_path / "published_bf16", dtype="bf16")
+    w16 = torch.load(half, map_location="cpu", weights_only=True)["body"]["online"]
+    assert all(torch.equal(w16[k], v.to(torch.bfloat16)) for k, v in _weights(ref / "runs" / done[0]).items())
 
 
 # ----------------------------------------------------------------------------------------------
