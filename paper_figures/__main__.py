@@ -202,13 +202,13 @@ def main(argv=None) -> int:
             return 1 if args.check and not current else 0
         if args.command == "readme":
             from .leaderboard import update
-            from .readme import default_readme, has_region, update_headline, update_table2
+            from .readme import default_readme, headline_pages, update_headline, update_table2
             stale = []
             readme = args.readme if args.readme is not None else default_readme(args.results)
             regions = [("headline", update_headline(args.results, readme, check=args.check))]
-            if has_region(readme, "headline_scratch"):  # the seeds trained from scratch, where the README shows them
-                regions.append(("headline_scratch", update_headline(args.results, readme, check=args.check,
-                                                                    name="headline_scratch")))
+            for name, pages in headline_pages(args.results, readme).items():  # the others, where a page shows them
+                for page in pages:
+                    regions.append((name, update_headline(args.results, page, check=args.check, name=name)))
             regions += [("table2", update_table2(args.results, readme, check=args.check)),
                         ("leaderboard", update(args.results, readme, check=args.check))]
             for name, (path, current) in regions:

@@ -10,7 +10,7 @@ import pandas as pd
 from .tables import read_summary
 
 __all__ = ["ReadmeError", "update_region", "has_region", "table2_region", "update_table2", "headline_region",
-           "update_headline", "HEADLINE", "HEADLINES"]
+           "headline_pages", "update_headline", "HEADLINE", "HEADLINES"]
 
 
 class ReadmeError(ValueError):
@@ -196,6 +196,19 @@ def headline_region(results: str | Path = "results", folder: str = HEADLINE) -> 
             cells.append(f"{100 * r['loop'].sum() / r['launched'].sum():.1f}" if len(r) == len(seeds) else "–")
         lines.append("| greedy loops, % of UAVs | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+def headline_pages(results: str | Path, readme: str | Path) -> dict[str, list[Path]]:
+    """Where each headline region but `headline` (which README.md must hold) is shown: README.md and
+    its own results folder's README.md (results/<folder>/README.md), those of the two that hold its
+    markers."""
+    pages = {}
+    for name, folder in HEADLINES.items():
+        if name != "headline":
+            found = [p for p in (Path(readme), Path(results) / folder / "README.md") if has_region(p, name)]
+            if found:
+                pages[name] = found
+    return pages
 
 
 def update_headline(results: str | Path = "results", readme: str | Path | None = None,

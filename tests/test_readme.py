@@ -106,3 +106,19 @@ def test_the_scratch_headline_is_its_own_region_from_its_own_folder(tmp_path):
     assert not has_region(tmp_path / "absent.md", "headline")
     with pytest.raises(ReadmeError, match="allowed values: headline, headline_scratch"):
         update_headline(tmp_path, readme, name="scratch")
+
+
+def test_a_headline_region_is_kept_where_a_page_shows_it(tmp_path):
+    """The other headlines' regions are rewritten in README.md or in their own results folder's
+    README.md, wherever their markers are; a region no page holds is left out."""
+    from paper_figures.readme import HEADLINES, headline_pages
+
+    readme, results = tmp_path / "README.md", tmp_path / "results"
+    readme.write_text("<!-- headline:begin -->\n<!-- headline:end -->\n")
+    assert headline_pages(results, readme) == {}
+    page = results / HEADLINES["headline_scratch"] / "README.md"
+    page.parent.mkdir(parents=True)
+    page.write_text("text\n<!-- headline_scratch:begin -->\n<!-- headline_scratch:end -->\n")
+    assert headline_pages(results, readme) == {"headline_scratch": [page]}
+    readme.write_text(readme.read_text() + "<!-- headline_scratch:begin -->\n<!-- headline_scratch:end -->\n")
+    assert headline_pages(results, readme) == {"headline_scratch": [readme, page]}
