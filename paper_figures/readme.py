@@ -142,9 +142,18 @@ def update_table2(results: str | Path = "results", readme: str | Path | None = N
 HEADLINE = "cpu_anneal"
 """results/<HEADLINE>/: the headline agents' sweep (`make headline`): summary.csv and per_seed.csv of
 `python -m benchmark sweep`, and failures/s<seed>/table.csv of `python -m benchmark diagnose failures`."""
-HEADLINES = {"headline": HEADLINE, "headline_scratch": f"{HEADLINE}_scratch"}
-"""README region -> its results folder: the seeds that continue the Table 2 agent (`make headline`) and
-those trained from the first gradient step (`make headline HEADLINE_FROM=scratch`)."""
+HEADLINES = {"headline": HEADLINE, "headline_scratch": f"{HEADLINE}_scratch", "headline_cpu_al": "cpu_al_scratch"}
+"""README region -> its results folder: the seeds that continue the Table 2 agent (`make headline`),
+those trained from the first gradient step (`make headline HEADLINE_FROM=scratch`), and the `cpu_al`
+preset's, trained from the first step (`make headline HEADLINE_PRESET=cpu_al HEADLINE_FROM=scratch`)."""
+
+
+def make_command(folder: str) -> str:
+    """The make command that fills results/<folder>/ (a HEADLINES value)."""
+    scratch = folder.endswith("_scratch")
+    preset = folder[:-len("_scratch")] if scratch else folder
+    return ("make headline" + (f" HEADLINE_PRESET={preset}" if preset != HEADLINE else "")
+            + (" HEADLINE_FROM=scratch" if scratch else ""))
 
 
 def headline_region(results: str | Path = "results", folder: str = HEADLINE) -> str:
@@ -153,7 +162,7 @@ def headline_region(results: str | Path = "results", folder: str = HEADLINE) -> 
     half-width), greedy and under Eq. 28, beside the paper's (from results/table2/summary.csv), and the
     greedy loops (% of UAVs, pooled over seeds, from each seed's failure analysis)."""
     folder = Path(results) / folder
-    make = "make headline" + (" HEADLINE_FROM=scratch" if folder.name.endswith("_scratch") else "")
+    make = make_command(folder.name)
     try:
         summary = pd.read_csv(folder / "summary.csv")
     except OSError as err:

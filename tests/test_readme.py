@@ -97,14 +97,17 @@ def test_the_scratch_headline_is_its_own_region_from_its_own_folder(tmp_path):
     name that is no headline region is refused with the allowed ones."""
     from paper_figures.readme import HEADLINES, ReadmeError, has_region, headline_region, update_headline
 
-    assert HEADLINES == {"headline": "cpu_anneal", "headline_scratch": "cpu_anneal_scratch"}
+    assert HEADLINES == {"headline": "cpu_anneal", "headline_scratch": "cpu_anneal_scratch",
+                         "headline_cpu_al": "cpu_al_scratch"}
+    with pytest.raises(ReadmeError, match="run `make headline HEADLINE_PRESET=cpu_al HEADLINE_FROM=scratch`"):
+        headline_region(tmp_path, HEADLINES["headline_cpu_al"])
     with pytest.raises(ReadmeError, match="cpu_anneal_scratch/summary.csv.*make headline HEADLINE_FROM=scratch"):
         headline_region(tmp_path, HEADLINES["headline_scratch"])
     readme = tmp_path / "README.md"
     readme.write_text("x\n<!-- headline:begin -->\n<!-- headline:end -->\n")
     assert has_region(readme, "headline") and not has_region(readme, "headline_scratch")
     assert not has_region(tmp_path / "absent.md", "headline")
-    with pytest.raises(ReadmeError, match="allowed values: headline, headline_scratch"):
+    with pytest.raises(ReadmeError, match="allowed values: headline, headline_scratch, headline_cpu_al"):
         update_headline(tmp_path, readme, name="scratch")
 
 
