@@ -1036,7 +1036,8 @@ SNAPSHOT_RUN_FILES = ("config.json", "command.txt", "git.json", "metrics.csv", "
 
 def snapshot_sweep(out_dir, snapshot_dir) -> dict:
     """The state of a sweep folder, small enough to commit, so that it can be continued elsewhere:
-    sweep.json, the cells' records and, per cell, a finished run as `SNAPSHOT_RUN_FILES` (policy.pt, the
+    sweep.json, the tables of its last gather (summary.md, summary.csv, per_seed.csv), the cells'
+    records and, per cell, a finished run as `SNAPSHOT_RUN_FILES` (policy.pt, the
     fp32 export `python -m agents.checkpoint publish` republishes; about 5 MB), an unfinished one as
     `agents.run_folder.snapshot_run` keeps it (its newest training checkpoint and its record up to it),
     a new one not at all; and README.md (how to continue). Safe while the sweep runs (it reads files the
@@ -1056,7 +1057,9 @@ def snapshot_sweep(out_dir, snapshot_dir) -> dict:
             raise SweepError(f"--snapshot {snap}: exists and is not a snapshot of this sweep; give a new folder")
         shutil.rmtree(snap)
     (snap / "cells").mkdir(parents=True)
-    shutil.copyfile(out / "sweep.json", snap / "sweep.json")
+    for name in ("sweep.json", "summary.md", "summary.csv", "per_seed.csv"):  # episodes.csv: the cells' own
+        if (out / name).is_file():
+            shutil.copyfile(out / name, snap / name)
     kept = {}
     for c in sweep["cells"]:
         p = cell_paths(out, c["id"])

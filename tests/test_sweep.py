@@ -434,6 +434,7 @@ def test_snapshot_keeps_what_a_later_machine_needs_to_finish_the_sweep(local, tm
         assert (snap / "runs" / cid / "policy.pt").is_file() and not (snap / "runs" / cid / "checkpoints").exists()
     assert [f.name for f in (snap / "runs" / unfinished / "checkpoints").iterdir()] == ["ckpt_000000060.pt"]
     assert not (snap / "runs" / new).exists()
+    assert (snap / "summary.md").read_text() == (out / "summary.md").read_text()
     readme = (snap / "README.md").read_text()
     assert f"`{unfinished}`: unfinished, checkpoint at gradient step 60" in readme and f"`{new}`: not started" in readme
     assert f"cp -r {snap} {out}" in readme and "--snapshot" not in readme.split("To continue it:")[1]
