@@ -219,10 +219,8 @@ def export_policy(checkpoint: str | os.PathLike, out: str | os.PathLike, dtype: 
     """Write an inference-only checkpoint (weights in fp32 or bf16 + config) from a training one: the
     Polyak-averaged weights where the run averages them (TrainConfig.weight_average), else the online
     network's; stored under "online" either way, "weights_source" says which."""
-    if dtype not in ("fp32", "bf16"):
-        raise ValueError(f"dtype={dtype!r}; allowed values: 'fp32', 'bf16'")
+    tdtype = _weights_dtype(dtype)
     body = load_checkpoint(checkpoint, TRAIN_FORMAT)
-    tdtype = torch.float32 if dtype == "fp32" else torch.bfloat16
     source = "averaged" if "averaged" in body else "online"
     weights = {k: v.to(tdtype) for k, v in body[source].items()}
     export = {
@@ -240,16 +238,21 @@ def export_policy(checkpoint: str | os.PathLike, out: str | os.PathLike, dtype: 
     return Path(out)
 
 
+def _weights_dtype(dtype: str) -> torch.dtype:
+    """The torch dtype of an export's weights: "fp32" or "bf16"; any other value is refused."""
+    if dtype not in ("fp32", "bf16"):
+        raise ValueError(f"dtype={dtype!r}; allowed values: 'fp32', 'bf16'")
+    return torch.float32 if dtype == "fp32" else torch.bfloat16
+
+
 def _convert_policy(policy: str | os.PathLike, out: str | os.PathLike, dtype: str) -> Path:
     """A policy export in `dtype`: the file itself where it has that dtype already, else its weights
     converted (fp32 -> bf16 rounds; bf16 -> fp32 widens exactly)."""
-    if dtype not in ("fp32", "bf16"):
-        raise ValueError(f"dtype={dtype!r}; allowed values: 'fp32', 'bf16'")
+    tdtype = _weights_dtype(dtype)
     body = load_checkpoint(policy, (POLICY_FORMAT,))
     if body["weights_dtype"] == dtype:
         shutil.copyfile(policy, out)
         return Path(out)
-    tdtype = torch.float32 if dtype == "fp32" else torch.bfloat16
     save_checkpoint(out, {**body, "weights_dtype": dtype, "online": {k: v.to(tdtype) for k, v in body["online"].items()}},
                     POLICY_FORMAT)
     return Path(out)
@@ -278,7 +281,7 @@ def publish_run(run_dir: str | os.PathLike, out_dir: str | os.PathLike, dtype: s
     else:
         src = latest_checkpoint(run) if checkpoint is None else Path(checkpoint)
     out.mkdir(parents=True, exist_ok=True)
-    agent = export_policy(src, out / "agent.pt", dtype) if src != finished else _convert_policy(src, out / "agent.pt", dtype)
+    agent = (_convert_policy if src == finished else export_policy)(src, out / "agent.pt", dtype)
     shutil.copyfile(run / "config.json", out / "run.json")
     for name in RUN_RECORD_FILES:
         if (run / name).is_file():

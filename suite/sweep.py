@@ -1081,7 +1081,7 @@ def snapshot_sweep(out_dir, snapshot_dir) -> dict:
             kept[c["id"]] = f"unfinished, checkpoint at gradient step {step:,}"
         else:
             kept[c["id"]] = "not started"
-    command = sweep.get("history", [{}])[-1].get("command") or sweep.get("command", "")
+    command = (sweep.get("history") or [{}])[-1].get("command") or sweep.get("command", "")
     args = shlex.split(command)[4:] if command else []  # after PYTHON -m benchmark sweep
     rerun = shlex.join(["python", "-m", "benchmark", "sweep", *_with_out(args, str(out))])
     (snap / "README.md").write_text(
