@@ -33,6 +33,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, fields, replace
 
 from agents.processing import validate_variant
+from agents.symmetry import check_symmetric_variant
 from benchmark.env.config import EpisodeSpec, check_choice
 from benchmark.policy import ActionSelection
 
@@ -125,6 +126,13 @@ class TrainConfig:
     (`action_mask`)."""
     advantage_learning_start: int = 0
     """Gradient step from which `advantage_learning` applies (a continued run's first step, say)."""
+    symmetry_augment: bool = False
+    """False: each replayed transition as it was collected [paper]. True: each one seen through one of
+    the eight reflections and rotations of the square grid, drawn uniformly per transition and gradient
+    step: (T s, pi_T(a), r, T s'), exact on the centred views (`agents.symmetry`; the centred variants
+    only). The rules prefer no direction, so these are transitions of the same world: what is learned
+    in one orientation is learned in all eight, and errors in Q that depend on the view's orientation,
+    which a greedy argmax between nearly tied moves turns into loops, are trained away [choice]."""
     tau: float = 0.005
     """Soft target update after every gradient step: target <- (1-tau) target + tau online [paper]."""
     lr: float = 3e-5
@@ -270,6 +278,8 @@ class TrainConfig:
         if not 0.0 <= self.advantage_learning < 1.0 or self.advantage_learning_start < 0:
             raise ValueError(f"advantage_learning={self.advantage_learning} must be in [0, 1) (0: Eq. 26) and "
                              f"advantage_learning_start={self.advantage_learning_start} >= 0")
+        if self.symmetry_augment:
+            check_symmetric_variant(self.variant, "symmetry_augment=true")
         if self.n_step < 1:
             raise ValueError(f"n_step={self.n_step} must be >= 1 (1: the paper's one-step target, Eq. 26)")
         if self.total_gradient_steps < 0:
@@ -497,6 +507,15 @@ run stopped landing at about 16,000 gradient steps and one seed of three never r
 runs without it land again by 30,000 (results/recipe/). Differences from `cpu_anneal`:
 advantage_learning, advantage_learning_start."""
 
+CPU_AL_D4 = with_overrides(
+    CPU_AL,
+    preset="cpu_al_d4",
+    symmetry_augment=True,
+)
+"""`cpu_al_d4`: `cpu_al` with every replayed transition seen through a random reflection or rotation of
+the grid (`symmetry_augment`), so that each collected transition teaches the network all eight of its
+orientations for the cost of one. Differences from `cpu_al`: symmetry_augment."""
+
 SMOKE = with_overrides(
     PAPER,
     preset="smoke",
@@ -523,7 +542,7 @@ gradient steps, a metrics row every 50, a 2-episode greedy evaluation at the end
 code path, not learning."""
 
 PRESETS: dict[str, TrainConfig] = {"paper": PAPER, "cpu": CPU, "cpu_anneal": CPU_ANNEAL, "cpu_al": CPU_AL,
-                               "smoke": SMOKE}
+                               "cpu_al_d4": CPU_AL_D4, "smoke": SMOKE}
 
 FIELD_NAMES: tuple[str, ...] = tuple(PAPER.to_dict())
 """The names a user types for a config's values (`--set NAME=VALUE`, a sweep's "set"): every

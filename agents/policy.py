@@ -29,6 +29,7 @@ from benchmark.env.state import Action
 from benchmark.policy import ActionSelection, episode_uniforms
 from agents.processing import (DEFAULT_GLOBAL_CELL, DEFAULT_LOCAL_SIZE, ENERGY_SCALE, OWN_MARK, UAV_CHANNEL, PackedView,
                                process_packed, quantize_maps, views_to_float)
+from agents.symmetry import NUM_SYMMETRIES, check_symmetric_variant, symmetric_mean
 
 __all__ = ["RTNPolicy", "RTNEnsemble", "resolve_device", "autocast", "pack_active", "landing_available", "mask_unavailable", "LAND",
            "batched_q", "padded_rows", "softmax_policy", "acting_copy", "sync_acting_copy",
@@ -230,20 +231,30 @@ class RTNPolicy:
         (`seed`, episode id, step). meta: extra `describe()` fields. shared_conv: False keeps the
         networks of one map branch (`none`, `global_local`, `centering`) on the per-UAV path instead of
         running their convolutions once per environment (`agents.fast.uncentred`, `agents.fast.centered`;
-        for comparison).
+        for comparison). symmetry: "none" (RTN-Explorer: one forward pass per UAV) or "d4": the mean of
+        the Q-values of the eight reflections and rotations of each UAV's centred views, the moves
+        relabelled (`agents.symmetry.symmetric_mean`; policy name `rtn_d4`): not RTN-Explorer but a probe
+        of it, which asks whether a greedy choice that flips with the view's orientation is noise.
     """
 
     name = "rtn"
+    SYMMETRIES = ("none", "d4")
 
     def __init__(self, net: QNetwork, config, *, device: str | torch.device = "auto", precision: str = "auto",
                  action_selection: ActionSelection | str = "greedy", seed: int = 0, meta: dict | None = None,
                  channels_last: bool | None = None, pad: int | None = None, energy_scale: int | None = None,
-                 shared_conv: bool = True):
+                 shared_conv: bool = True, symmetry: str = "none"):
         cfg = config.to_dict() if hasattr(config, "to_dict") else flat_config_dict(config)
         self.config = cfg
         self.variant = cfg["variant"]
         if net.variant != self.variant:
             raise ValueError(f"network variant {net.variant!r} != config variant {self.variant!r}")
+        if symmetry not in self.SYMMETRIES:
+            raise ValueError(f"symmetry={symmetry!r} is not valid; allowed values: {', '.join(self.SYMMETRIES)}")
+        if symmetry == "d4":
+            check_symmetric_variant(self.variant, "symmetry='d4'")
+            self.name = "rtn_d4"
+        self.symmetry = symmetry
         self.g = int(cfg.get("global_cell", DEFAULT_GLOBAL_CELL))
         self.l = int(cfg.get("local_size", DEFAULT_LOCAL_SIZE))
         if energy_scale is None:  # the training world's (observations of another world must match it)
@@ -273,6 +284,8 @@ class RTNPolicy:
         self._shared_why = ""
         if self.variant not in SHARED_CONV_VARIANTS:
             self._shared, self._shared_why = False, ""
+        elif symmetry != "none":
+            self._shared, self._shared_why = False, "off: the symmetric mean runs the per-UAV path"
         elif not shared_conv:
             self._shared, self._shared_why = False, "off: shared_conv=False"
         elif self.own_cell_mark:
@@ -322,10 +335,16 @@ class RTNPolicy:
             return self._shared_q_values(obs)
         envs, uavs, packed, energy = pack_active(obs, self.variant, self.g, self.l, self.energy_scale,
                                                  own_cell_mark=self.own_cell_mark)
-        q = batched_q(self._acting, packed, energy, self.variant, g=self.g, energy_scale=self.energy_scale,
-                      device=self.device, precision=self.precision, channels_last=self.channels_last,
-                      pad=self.pad, max_rows=obs.active.size)
-        return envs, uavs, q
+        if self.symmetry == "d4":
+            def q_of(views, copies=NUM_SYMMETRIES):
+                return self._batched_q(views, np.tile(energy, copies), obs.active.size * copies)
+            return envs, uavs, symmetric_mean(q_of, [tuple(v) for v in packed], len(envs))
+        return envs, uavs, self._batched_q(packed, energy, obs.active.size)
+
+    def _batched_q(self, packed, energy: np.ndarray, max_rows: int) -> torch.Tensor:
+        return batched_q(self._acting, packed, energy, self.variant, g=self.g, energy_scale=self.energy_scale,
+                         device=self.device, precision=self.precision, channels_last=self.channels_last,
+                         pad=self.pad, max_rows=max_rows)
 
     def _shared_q_values(self, obs):
         """`q_values` with each environment's convolutions run once (`agents.fast.centered.centered_q`,
@@ -381,6 +400,8 @@ class RTNPolicy:
             "precision": self.precision,
             "kernels": kernels().to_dict() if self.device.type == "cpu" else {"device": str(self.device)},
         }
+        if self.symmetry != "none":
+            out["symmetry"] = self.symmetry
         if self.variant in SHARED_CONV_VARIANTS:
             out["shared_conv"] = self._shared_why if self._shared is not None else "not checked yet"
         out.update({k: v for k, v in self.meta.items() if k not in out})

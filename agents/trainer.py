@@ -46,6 +46,7 @@ from agents.policy import (LAND, RTNPolicy, acting_copy, autocast, batched_q, la
                            pack_active, resolve_device, sample_actions, softmax_policy, sync_acting_copy,
                            world_energy_scale)
 from agents.replay import ReplayBuffer
+from agents.symmetry import NUM_SYMMETRIES, augment
 from agents.run_folder import RunFolder, git_info
 from benchmark.env import NUM_ACTIONS, EnvState, VectorEnv, observe
 from benchmark.evaluate import evaluate_pooled
@@ -128,6 +129,7 @@ class Trainer:
                                    energy_scale=self.energy_scale, store_land_ok=cfg.action_mask,
                                    n_step=cfg.n_step, gamma=cfg.gamma, priority_exponent=cfg.priority_exponent)
         self.policy_rng = np.random.default_rng(_sub_seed(cfg.seed, 1))
+        self.symmetry_rng = np.random.default_rng(_sub_seed(cfg.seed, 3))  # symmetry_augment's draws only
         self.prefill_target = int(cfg.prefill_fraction * cfg.buffer_size)
 
         # --- counters (see agents/config.py for what each step counts)
@@ -275,8 +277,13 @@ class Trainer:
     def sample_batch(self):
         """A minibatch whose views are the step's float branch tensors (bf16 or float32, in the
         step's memory format), read straight from the buffer's storage."""
-        return self.buffer.sample(self.cfg.batch_size, self.step_dtype, self.cfg.speed.channels_last,
-                                  correction=self.cfg.priority_correction_at(self.grad_steps))
+        b = self.buffer.sample(self.cfg.batch_size, self.step_dtype, self.cfg.speed.channels_last,
+                               correction=self.cfg.priority_correction_at(self.grad_steps))
+        if self.cfg.symmetry_augment:  # each transition through a random reflection or rotation of the grid
+            t = self.symmetry_rng.integers(0, NUM_SYMMETRIES, size=len(b.action))
+            views, next_views, action = augment(b.views, b.next_views, b.action, t)
+            b = b._replace(views=views, next_views=next_views, action=action)
+        return b
 
     def gradient_step(self) -> None:
         if self.cfg.lr_final > 0:  # the learning-rate schedule (TrainConfig.lr_at); fused Adam reads it per step
@@ -443,6 +450,8 @@ class Trainer:
             "optimizer": self.optimizer.state_dict(),
             "rng": {"policy": json.dumps(self.policy_rng.bit_generator.state),
                     "buffer": json.dumps(self.buffer.rng.bit_generator.state),
+                    **({"symmetry": json.dumps(self.symmetry_rng.bit_generator.state)}
+                       if self.cfg.symmetry_augment else {}),
                     "torch": torch.get_rng_state()},
             "env": env_state_dict(self.env),
             "stats": [list(s) for s in self.stats],
@@ -488,6 +497,8 @@ class Trainer:
         self.last_log, self.last_ckpt, self.last_eval = int(c["last_log"]), int(c["last_ckpt"]), int(c["last_eval"])
         self._acc = c["acc"].clone().to(dtype=torch.float64, device=self.device)
         self.policy_rng.bit_generator.state = json.loads(body["rng"]["policy"])
+        if "symmetry" in body["rng"]:
+            self.symmetry_rng.bit_generator.state = json.loads(body["rng"]["symmetry"])
         torch.set_rng_state(body["rng"]["torch"])
         load_env_state(self.env, body["env"])
         self.stats.clear()

@@ -17,7 +17,7 @@ from benchmark.env.config import DEFAULT_DIFFICULTY, DEFAULT_PENALTY, DEFAULT_WO
 from benchmark.failures import LOOP_CELLS, LOOP_STEPS, analyse, draw, failure_table
 from benchmark.flags import episode_spec
 
-from .registry import POLICY_NAMES, make_policy
+from .registry import LEARNED, POLICY_NAMES, make_policy
 
 __all__ = ["main_failures"]
 
@@ -54,7 +54,7 @@ def main_failures(argv=None) -> int:
     names = ("crashes.csv", "table.csv", "table.md", "failures.png")
     if out is not None and not args.force and any((out / n).exists() for n in names):
         p.error(f"--out {out} already holds results; pass --force to overwrite")
-    learned = args.policy in ("rtn", "rtn_ensemble") or args.checkpoint is not None
+    learned = args.policy in LEARNED or args.checkpoint is not None
     # one path as text (as the committed reports write it), several as a list
     checkpoint = args.checkpoint[0] if args.checkpoint and len(args.checkpoint) == 1 else args.checkpoint
     selections = args.action_selections or (["greedy", "softmax:0.1"] if learned else [None])

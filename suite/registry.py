@@ -6,7 +6,7 @@ import os
 from benchmark.env import WorldConfig
 from benchmark.policy import ActionSelection, Policy
 
-POLICY_NAMES = ("rtn", "rtn_ensemble", "half_energy_return", "frontier", "random", "map_aware", "return_shield")
+POLICY_NAMES = ("rtn", "rtn_d4", "rtn_ensemble", "half_energy_return", "frontier", "random", "map_aware", "return_shield")
 """Names accepted by `make_policy` and `python -m benchmark evaluate --policy`."""
 
 #: The policies that wrap an inner policy (`inner`): the paper's Fig. 3 baseline, and the hybrid of an
@@ -14,12 +14,13 @@ POLICY_NAMES = ("rtn", "rtn_ensemble", "half_energy_return", "frontier", "random
 WRAPPERS = ("half_energy_return", "return_shield")
 #: Names an inner policy may take: not a wrapper, not the map-aware bound (it reads the true map), not
 #: the ensemble probe.
-INNER_NAMES = tuple(n for n in POLICY_NAMES if n not in WRAPPERS + ("map_aware", "rtn_ensemble"))
+INNER_NAMES = tuple(n for n in POLICY_NAMES if n not in WRAPPERS + ("map_aware", "rtn_ensemble", "rtn_d4"))
 
 
 #: The policies that learn Q-values and so take a checkpoint and an action selection. `rtn_ensemble`
-#: (the mean Q of several RTN-Explorer checkpoints) is a probe of RTN-Explorer, its rows its own.
-LEARNED = ("rtn", "rtn_ensemble")
+#: (the mean Q of several RTN-Explorer checkpoints) and `rtn_d4` (one checkpoint's mean Q over the eight
+#: reflections and rotations of each UAV's view) are probes of RTN-Explorer, their rows their own.
+LEARNED = ("rtn", "rtn_d4", "rtn_ensemble")
 
 
 def make_policy(name: str, *, checkpoint=None, device: str = "auto", world_config: WorldConfig | None = None,
@@ -62,14 +63,15 @@ def make_policy(name: str, *, checkpoint=None, device: str = "auto", world_confi
     if len(paths) > 1:
         raise ValueError(f"policy {name!r} takes one checkpoint, got {len(paths)} (rtn_ensemble takes several)")
     checkpoint = paths[0] if paths else None
-    if name == "rtn":
+    if name in ("rtn", "rtn_d4"):
         if checkpoint is None:
-            raise ValueError("policy 'rtn' needs --checkpoint PATH (a trained RTN-Explorer checkpoint)")
+            raise ValueError(f"policy {name!r} needs --checkpoint PATH (a trained RTN-Explorer checkpoint)")
         try:
             from agents.policy import RTNPolicy
         except ImportError as err:
-            raise ImportError(f"policy 'rtn' needs agents.policy.RTNPolicy, which cannot be imported: {err}") from err
-        return RTNPolicy.from_checkpoint(checkpoint, device=device, action_selection=selection, seed=seed)
+            raise ImportError(f"policy {name!r} needs agents.policy.RTNPolicy, which cannot be imported: {err}") from err
+        return RTNPolicy.from_checkpoint(checkpoint, device=device, action_selection=selection, seed=seed,
+                                         symmetry="d4" if name == "rtn_d4" else "none")
     # the wrappers: half_energy_return, return_shield
     if inner not in INNER_NAMES:
         raise ValueError(f"inner={inner!r} is not valid; allowed values: {', '.join(INNER_NAMES)}")

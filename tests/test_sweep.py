@@ -82,7 +82,7 @@ def test_cell_ids_are_stable():
     (["--variants", "none", "bogus"], "--variants", "none, global_local, centering, global_local+centering"),
     (["--penalties", "quadratic"], "--penalties", "shortest_path, euclidean, manhattan, constant"),
     (["--difficulties", "1,1", "3,1"], "--difficulties", "1,1 1,2 2,1 2,2"),
-    (["--preset", "fast"], "--preset", "paper, cpu, cpu_anneal, cpu_al, smoke"),
+    (["--preset", "fast"], "--preset", "paper, cpu, cpu_anneal, cpu_al, cpu_al_d4, smoke"),
     (["--world", "mars"], "--world", "paper"),
     (["--backend", "spark"], "--backend", "local, ray"),
     (["--set", "learning_rate=1"], "--set", "batch_size"),

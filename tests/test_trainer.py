@@ -236,7 +236,14 @@ def test_cpu_al_is_cpu_anneal_with_advantage_learning_from_step_30000():
     ann, al = PRESETS["cpu_anneal"].to_dict(), PRESETS["cpu_al"].to_dict()
     assert {k: al[k] for k in ann if ann[k] != al[k]} == {
         "preset": "cpu_al", "advantage_learning": 0.9, "advantage_learning_start": 30_000}
-    assert all(c.advantage_learning == 0.0 for n, c in PRESETS.items() if n != "cpu_al")
+    assert all(c.advantage_learning == 0.0 for n, c in PRESETS.items() if n not in ("cpu_al", "cpu_al_d4"))
+
+
+def test_cpu_al_d4_is_cpu_al_with_symmetry_augmentation():
+    """cpu_al_d4 differs from cpu_al in symmetry_augment only; no other preset augments."""
+    al, d4 = PRESETS["cpu_al"].to_dict(), PRESETS["cpu_al_d4"].to_dict()
+    assert {k: d4[k] for k in al if al[k] != d4[k]} == {"preset": "cpu_al_d4", "symmetry_augment": True}
+    assert [n for n, c in PRESETS.items() if c.symmetry_augment] == ["cpu_al_d4"]
 
 
 def test_temperature_schedule_falls_geometrically_between_its_steps():
@@ -293,7 +300,7 @@ def test_weight_average_tracks_then_averages_and_is_what_evaluation_uses():
     off by default; out-of-range values are refused, naming the field."""
     from agents.trainer import Trainer
 
-    assert all(c.weight_average == 0.0 for n, c in PRESETS.items() if n not in ("cpu_anneal", "cpu_al"))
+    assert all(c.weight_average == 0.0 for n, c in PRESETS.items() if n not in ("cpu_anneal", "cpu_al", "cpu_al_d4"))
     with pytest.raises(ValueError, match="weight_average"):
         make_config("smoke", weight_average=1.5)
     cfg = make_config("smoke", world="tight", buffer_size=400, batch_size=16, lr=1e-3, weight_average=0.25,
