@@ -195,3 +195,39 @@ def test_augmented_training_is_seeded_and_resumes(tmp_path):
     train(with_overrides(cfg, symmetry_augment=False), tmp_path / "c", progress=False)
     c = _final_online(tmp_path / "c")[1]
     assert any(not torch.equal(a[k], v) for k, v in c.items())
+
+
+def _np_transform(a: np.ndarray, t: int) -> np.ndarray:
+    return transform(torch.from_numpy(np.ascontiguousarray(a)), t).numpy()
+
+
+@pytest.mark.parametrize("t", range(1, NUM_SYMMETRIES))
+def test_the_world_prefers_no_direction(t):
+    """The premise of agents.symmetry: a transformed episode, flown with the permuted actions, is the
+    transformed episode step for step (observations, rewards and their terms, safety replacements,
+    landings, crashes), in the tight world, where UAVs also run dry."""
+    from benchmark.env import WORLD_PRESETS
+    from benchmark.env.core import reset, step
+    from benchmark.env.maps import Scenario, sample_scenario
+
+    cfg = WORLD_PRESETS["tight"]
+    scenarios = [sample_scenario(5, i, cfg, num_uavs=n) for i, n in enumerate((2, 4, 6))]
+    moved = [Scenario(obstacles=_np_transform(s.obstacles, t), landing_zone=_np_transform(s.landing_zone, t),
+                      starts=tuple(_cell(x, y, t) for x, y in s.starts), energies=s.energies) for s in scenarios]
+    a, b = reset(scenarios, cfg), reset(moved, cfg)
+    rng = np.random.default_rng(t)
+    seen = {"replaced": 0, "crashed": 0, "landed": 0}
+    for _ in range(220):
+        actions = np.where(rng.random(a.active.shape) < 0.02, 5, rng.integers(0, 5, size=a.active.shape))
+        a, ra = step(a, actions, cfg)
+        b, rb = step(b, ACTION_PERMUTATIONS[t][actions], cfg)
+        oa, ob = observe(a, cfg), observe(b, cfg)
+        assert np.array_equal(_np_transform(oa.maps, t), ob.maps)
+        assert np.array_equal(oa.energy, ob.energy) and np.array_equal(oa.active, ob.active)
+        live = np.nonzero(oa.active)
+        assert [_cell(int(x), int(y), t) for x, y in oa.position[live]] == [tuple(p) for p in ob.position[live].tolist()]
+        for name in ("reward", "replaced", "landed", "crashed", "newly_explored", "done"):
+            assert np.array_equal(getattr(ra, name), getattr(rb, name)), name
+        assert np.array_equal(ACTION_PERMUTATIONS[t][ra.applied], rb.applied)
+        seen = {k: v + int(getattr(ra, k).sum()) for k, v in seen.items()}
+    assert min(seen.values()) > 0, seen  # the safety controller, landings and the penalty all ran
