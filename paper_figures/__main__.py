@@ -202,10 +202,10 @@ def main(argv=None) -> int:
             return 1 if args.check and not current else 0
         if args.command == "readme":
             from .leaderboard import update
-            from .readme import default_readme, headline_pages, update_headline, update_table2
+            from .readme import README_HEADLINE, default_readme, headline_pages, update_headline, update_table2
             stale = []
             readme = args.readme if args.readme is not None else default_readme(args.results)
-            regions = [("headline", update_headline(args.results, readme, check=args.check))]
+            regions = [(README_HEADLINE, update_headline(args.results, readme, check=args.check))]
             for name, pages in headline_pages(args.results, readme).items():  # the others, where a page shows them
                 for page in pages:
                     regions.append((name, update_headline(args.results, page, check=args.check, name=name)))

@@ -10,7 +10,7 @@ import pandas as pd
 from .tables import read_summary
 
 __all__ = ["ReadmeError", "update_region", "has_region", "table2_region", "update_table2", "headline_region",
-           "headline_pages", "update_headline", "HEADLINE", "HEADLINES"]
+           "headline_pages", "update_headline", "HEADLINE", "HEADLINES", "README_HEADLINE"]
 
 
 class ReadmeError(ValueError):
@@ -146,6 +146,9 @@ HEADLINES = {"headline": HEADLINE, "headline_scratch": f"{HEADLINE}_scratch", "h
 """README region -> its results folder: the seeds that continue the Table 2 agent (`make headline`),
 those trained from the first gradient step (`make headline HEADLINE_FROM=scratch`), and the `cpu_al`
 preset's, trained from the first step (`make headline HEADLINE_PRESET=cpu_al HEADLINE_FROM=scratch`)."""
+README_HEADLINE = "headline"
+"""The headline region README.md must hold (the recipe of Table 2's RTN-Explorer); the others are shown
+where their markers are (`headline_pages`)."""
 
 
 def make_command(folder: str) -> str:
@@ -208,20 +211,20 @@ def headline_region(results: str | Path = "results", folder: str = HEADLINE) -> 
 
 
 def headline_pages(results: str | Path, readme: str | Path) -> dict[str, list[Path]]:
-    """Where each headline region but `headline` (which README.md must hold) is shown: README.md and
-    its own results folder's README.md (results/<folder>/README.md), those of the two that hold its
-    markers."""
+    """Where each headline region is shown besides README.md's own (README_HEADLINE, which README.md
+    must hold): README.md and the region's results folder's README.md (results/<folder>/README.md),
+    those of the two that hold its markers."""
     pages = {}
     for name, folder in HEADLINES.items():
-        if name != "headline":
-            found = [p for p in (Path(readme), Path(results) / folder / "README.md") if has_region(p, name)]
-            if found:
-                pages[name] = found
+        candidates = ([] if name == README_HEADLINE else [Path(readme)]) + [Path(results) / folder / "README.md"]
+        found = [p for p in candidates if has_region(p, name)]
+        if found:
+            pages[name] = found
     return pages
 
 
 def update_headline(results: str | Path = "results", readme: str | Path | None = None,
-                    check: bool = False, name: str = "headline") -> tuple[Path, bool]:
+                    check: bool = False, name: str = README_HEADLINE) -> tuple[Path, bool]:
     """Rewrite (or check) README.md's region `name` (a key of HEADLINES) from its results folder."""
     if name not in HEADLINES:
         raise ReadmeError(f"name={name!r} is not a headline region; allowed values: {', '.join(HEADLINES)}")

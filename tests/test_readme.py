@@ -114,11 +114,17 @@ def test_the_scratch_headline_is_its_own_region_from_its_own_folder(tmp_path):
 def test_a_headline_region_is_kept_where_a_page_shows_it(tmp_path):
     """The other headlines' regions are rewritten in README.md or in their own results folder's
     README.md, wherever their markers are; a region no page holds is left out."""
-    from paper_figures.readme import HEADLINES, headline_pages
+    from paper_figures.readme import HEADLINES, README_HEADLINE, headline_pages
 
     readme, results = tmp_path / "README.md", tmp_path / "results"
-    readme.write_text("<!-- headline:begin -->\n<!-- headline:end -->\n")
-    assert headline_pages(results, readme) == {}
+    readme.write_text(f"<!-- {README_HEADLINE}:begin -->\n<!-- {README_HEADLINE}:end -->\n")
+    assert README_HEADLINE in HEADLINES and headline_pages(results, readme) == {}
+    # the headline of Table 2's recipe on its own folder's page
+    own = results / HEADLINES["headline"] / "README.md"
+    own.parent.mkdir(parents=True)
+    own.write_text("<!-- headline:begin -->\n<!-- headline:end -->\n")
+    assert headline_pages(results, readme) == {"headline": [own]}
+    own.unlink()
     page = results / HEADLINES["headline_scratch"] / "README.md"
     page.parent.mkdir(parents=True)
     page.write_text("text\n<!-- headline_scratch:begin -->\n<!-- headline_scratch:end -->\n")
