@@ -231,3 +231,21 @@ def test_the_world_prefers_no_direction(t):
         assert np.array_equal(ACTION_PERMUTATIONS[t][ra.applied], rb.applied)
         seen = {k: v + int(getattr(ra, k).sum()) for k, v in seen.items()}
     assert min(seen.values()) > 0, seen  # the safety controller, landings and the penalty all ran
+
+
+def test_evaluate_cli_runs_rtn_d4_and_refuses_uncentred_networks(tmp_path, capsys):
+    from suite.evaluate_cli import main_evaluate
+
+    for variant in ("global_local+centering", "global_local"):
+        train(make_config("smoke", variant=variant, total_gradient_steps=20, eval_episodes=0),
+              tmp_path / variant, progress=False)
+    out = tmp_path / "d4.csv"
+    argv = ["--checkpoint", str(tmp_path / "global_local+centering"), "--uavs", "2", "--episodes", "2",
+            "--no-progress"]
+    assert main_evaluate(["--policy", "rtn_d4", *argv, "--out", str(out)]) == 0
+    rows = out.read_text().splitlines()
+    assert len(rows) == 3 and "rtn_d4" in rows[1]
+    with pytest.raises(SystemExit):
+        main_evaluate(["--policy", "rtn_d4", "--checkpoint", str(tmp_path / "global_local"), "--uavs", "2",
+                       "--episodes", "1", "--no-progress"])
+    assert "centred views" in capsys.readouterr().err
