@@ -43,6 +43,8 @@
 #                                      (HEADLINE_SEEDS=1 2 3, independent trainings) -> results/<preset>_scratch/,
 #                                      results/checkpoints/<preset>_scratch/s<seed>/ and the registry's
 #                                      `headline_scratch` experiment
+#   make headline HEADLINE_PRESET=cpu_al HEADLINE_FROM=scratch  the cpu_al recipe from scratch (seeds 1 2 3)
+#                                      -> results/cpu_al_scratch/ and the registry's `headline_cpu_al` experiment
 #   make thresholds                    results/thresholds.csv from the full evaluation (N_CI=10 episodes)
 #   make check-thresholds              CI: shipped checkpoints + frontier on N_CI seeded episodes (JOBS worker
 #                                      processes); fails on a shortfall
@@ -172,9 +174,10 @@ HEADLINE_SEEDS ?= $(if $(HEADLINE_SCRATCH),1 2 3,0 1 2)
 HEADLINE_EPISODES ?= 200
 HEADLINE_SWEEP = $(RUNS)/sweep_$(HEADLINE_PRESET)_$(HEADLINE_FROM)
 HEADLINE_CELL = global_local+centering__shortest_path__d1-1__s
-# where the tables and agents go, and the registry's experiment that reports them
+# where the tables and agents go, and the registry's experiment that reports them (where it has one)
 HEADLINE_NAME = $(HEADLINE_PRESET)$(if $(HEADLINE_SCRATCH),_scratch)
-HEADLINE_EXPERIMENT = headline$(if $(HEADLINE_SCRATCH),_scratch)
+HEADLINE_EXPERIMENT = $(if $(filter $(HEADLINE_REGISTERED),$(HEADLINE_PRESET)),headline$(if $(HEADLINE_SCRATCH),_scratch),headline_$(HEADLINE_PRESET))
+HEADLINE_EXPERIMENTS := headline headline_scratch headline_cpu_al
 headline: $(STAMP)
 	$(PYTHON) -m benchmark sweep --preset $(HEADLINE_PRESET) \
 		$(if $(HEADLINE_SCRATCH),,--continue-from $(RESULTS)/checkpoints/table2/global_local+centering) \
@@ -189,7 +192,7 @@ headline: $(STAMP)
 		$(PYTHON) -m benchmark diagnose failures --checkpoint $(RESULTS)/checkpoints/$(HEADLINE_NAME)/s{}/agent.pt \
 			--action-selections greedy --uavs 2 3 4 5 6 --episodes $(HEADLINE_EPISODES) --seed $(SEED) \
 			--threads $(THREADS) --out $(RESULTS)/$(HEADLINE_NAME)/failures/s{} --force
-	$(if $(filter $(HEADLINE_REGISTERED),$(HEADLINE_PRESET)),$(PF) evaluate $(HEADLINE_EXPERIMENT) \
+	$(if $(filter $(HEADLINE_EXPERIMENTS),$(HEADLINE_EXPERIMENT)),$(PF) evaluate $(HEADLINE_EXPERIMENT) \
 		--episodes $(HEADLINE_EPISODES) --seed $(SEED) --threads $(THREADS) --jobs $(JOBS) --results $(RESULTS) \
 		--progress $(PF_REUSE_FLAG) && $(PF) report $(HEADLINE_EXPERIMENT) --results $(RESULTS))
 	$(PF_README)

@@ -146,9 +146,10 @@ HEADLINES = {"headline": HEADLINE, "headline_scratch": f"{HEADLINE}_scratch", "h
 """README region -> its results folder: the seeds that continue the Table 2 agent (`make headline`),
 those trained from the first gradient step (`make headline HEADLINE_FROM=scratch`), and the `cpu_al`
 preset's, trained from the first step (`make headline HEADLINE_PRESET=cpu_al HEADLINE_FROM=scratch`)."""
-README_HEADLINE = "headline"
-"""The headline region README.md must hold (the recipe of Table 2's RTN-Explorer); the others are shown
-where their markers are (`headline_pages`)."""
+README_HEADLINE = "headline_cpu_al"
+"""The headline region README.md must hold: the recipe chosen on the validation stream (results/recipe/),
+`cpu_al`; the others are shown where their markers are (`headline_pages`), the `cpu_anneal` headline
+of Table 2's RTN-Explorer on results/cpu_anneal/README.md."""
 
 
 def make_command(folder: str) -> str:

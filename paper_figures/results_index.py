@@ -41,6 +41,8 @@ FOLDERS = {
     "cpu_al_scratch": "The `cpu_al` preset trained from scratch, three training seeds through the sweep (`make "
                       "headline HEADLINE_PRESET=cpu_al HEADLINE_FROM=scratch`): the sweep's tables, per-episode CSV "
                       "and the greedy failure analysis per seed.",
+    "headline_cpu_al": "The `cpu_al` seeds as an experiment of the registry (`make headline HEADLINE_PRESET=cpu_al "
+                       "HEADLINE_FROM=scratch`), beside the baselines; the CI thresholds guard them.",
     "recipe": "The recipe experiments on the greedy policy's loops (`recipe.md`, `README.md`).",
     "recipe_probe": "Older probes of the behaviour temperature and gamma (`README.md`).",
     "kernel_paths": "The learned entries evaluated on the other kernel path (bf16 native, or the portable fp32 "
