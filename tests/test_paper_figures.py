@@ -81,7 +81,8 @@ def read_summary(results: Path, experiment: str) -> pd.DataFrame:
 
 def test_registry_matches_the_paper():
     reg = load_registry()
-    assert list(reg) == ["table2", "fig3", "fig4", "fig5", "headline", "headline_scratch", "fig3_tight", "fig4_tight"]
+    assert list(reg) == ["table2", "fig3", "fig4", "fig5", "headline", "headline_scratch", "headline_cpu_al",
+                         "fig3_tight", "fig4_tight"]
     # ours: Fig. 3 and Fig. 4 where energy binds, the same entries and claims without the paper's cells;
     # Fig. 3's twin adds the agent trained there (and return on half energy around it) before the baselines,
     # Fig. 4's the agents trained there with the shortest-path and the constant penalty
@@ -522,7 +523,8 @@ def test_makefile_trains_every_registry_agent(tmp_path):
                 continue
             if e.needs_checkpoint and e.action_selection == "greedy":  # its soft-max twin shares the checkpoint
                 by_target.setdefault(e.train_target, []).append(e)
-    assert set(by_target) <= {"headline", "headline HEADLINE_FROM=scratch", "train-table2", "train-fig4", "train-fig5", "train-table2-anneal",
+    assert set(by_target) <= {"headline", "headline HEADLINE_FROM=scratch",
+                              "headline HEADLINE_PRESET=cpu_al HEADLINE_FROM=scratch", "train-table2", "train-fig4", "train-fig5", "train-table2-anneal",
                               "train-fig4-anneal", "train-fig5-anneal", "train-fig-energy-anneal",
                               "train-fig-energy-constant"}
     for target in ("train-table2", "train-fig4", "train-fig5", "train-table2-anneal", "train-fig4-anneal",
@@ -588,6 +590,14 @@ def test_make_headline_continues_or_trains_from_scratch(tmp_path):
     assert "--out runs/sweep_cpu_anneal_scratch" in out and "results/checkpoints/cpu_anneal_scratch/s$s " in out
     assert "--out results/cpu_anneal_scratch/failures/s{}" in out
     assert "paper_figures evaluate headline_scratch " in out and "paper_figures report headline_scratch " in out
+    # the cpu_al recipe from scratch: its own folders and the registry's headline_cpu_al experiment
+    rc, out, _ = dry("HEADLINE_PRESET=cpu_al", "HEADLINE_FROM=scratch")
+    assert rc == 0 and "--continue-from" not in out and "--preset cpu_al --variants" in out
+    assert "--out runs/sweep_cpu_al_scratch" in out and "results/checkpoints/cpu_al_scratch/s$s " in out
+    assert "paper_figures evaluate headline_cpu_al " in out and "paper_figures report headline_cpu_al " in out
+    # a preset without a registry experiment gets the sweep, the agents and the failures, no experiment
+    rc, out, _ = dry("HEADLINE_PRESET=cpu_al_d4", "HEADLINE_FROM=scratch")
+    assert rc == 0 and "--out runs/sweep_cpu_al_d4_scratch" in out and "paper_figures evaluate" not in out
     rc, _, err = dry("HEADLINE_FROM=fresh")
     assert rc != 0 and "HEADLINE_FROM=fresh is not valid; allowed values: continued, scratch" in err
 
